@@ -8,9 +8,16 @@ import pytest
 from dereps.errors import ConfigError, InvalidInputError, UnknownNameError
 from dereps.robots import Rig
 from dereps.robots.panda import Q_HOME, Q_MAX, Q_MIN, QD_MAX, QDD_MAX
-from dereps.rotations import quat_conjugate, quat_exp, quat_multiply, quat_to_matrix
+from dereps.rotations import (
+    quat_angle,
+    quat_conjugate,
+    quat_exp,
+    quat_multiply,
+    quat_normalize,
+    quat_to_matrix,
+)
 from dereps.sim.backend import BACKENDS, Backend, make_backend, validate_command
-from dereps.sim.kinematic import KinematicBackend
+from dereps.sim.kinematic import KinematicBackend, fit_rigid_grasp
 from dereps.sim.rollout import PoseCommand, Rollout
 from dereps.sim.scene import BoxObject, Grasp, Scene
 
@@ -237,7 +244,7 @@ def test_grasp_after_the_last_step_never_attaches() -> None:
     np.testing.assert_allclose(ro.object_pos[0, :, 0], np.broadcast_to(P0[0], (20, 3)))
 
 
-def test_two_arm_grasp_follows_the_mean_pose() -> None:
+def test_two_arm_grasp_follows_the_fitted_pose() -> None:
     centre = 0.5 * (P0[0] + P0[1])  # a bar between the two home TCPs
     half = 0.5 * (P0[0] - P0[1])
     scene = Scene(
@@ -256,6 +263,45 @@ def test_two_arm_grasp_follows_the_mean_pose() -> None:
     ro = be.execute(pull)
     np.testing.assert_allclose(ro.object_pos[0, :, 0], np.broadcast_to(centre, (40, 3)), atol=1e-3)
     np.testing.assert_allclose(ro.info["grasp_strain_m"][0, 0], 0.05, atol=1e-3)
+
+
+@pytest.mark.parametrize("dz", [0.0, 0.34e-3, 3e-3, -10e-3])
+def test_two_arm_grasp_pitches_with_the_height_difference(dz: float) -> None:
+    """A rigid bar held at both ends tilts by atan(dz / span) when one end is lifted by dz."""
+    centre = 0.5 * (P0[0] + P0[1])
+    half = 0.5 * (P0[0] - P0[1])
+    span = float(np.linalg.norm(P0[0] - P0[1]))
+    scene = Scene(
+        objects=(box("bar", centre),),
+        grasps=(Grasp(0, "bar", 0.0, half, 0.01), Grasp(1, "bar", 0.0, -half, 0.01)),
+    )
+    lift = ramp_command(1, 40, 4.0, [[0.0, 0.0, 0.1 + dz], [0.0, 0.0, 0.1]])
+    ro = KinematicBackend(RIG, scene).execute(lift)
+    achieved_dz = ro.ee_pos[0, -1, 0, 2] - ro.ee_pos[0, -1, 1, 2]
+    tilt = quat_angle(np.array([1.0, 0.0, 0.0, 0.0]), ro.object_quat[0, -1, 0])
+    # the grippers stay level, so only the grasp points' lever arm tilts the bar
+    # (the 2 cm orientation points of each grip resist it by (2 cm / span)^2 ~ 1 %)
+    expected = np.arctan(abs(achieved_dz) / span)
+    np.testing.assert_allclose(tilt, expected, rtol=0.02, atol=1e-7)
+    # the bar's centre stays midway between the grippers
+    np.testing.assert_allclose(ro.object_pos[0, -1, 0], ro.ee_pos[0, -1].mean(axis=0), atol=1e-3)
+
+
+def test_rigid_fit_recovers_a_consistent_pose_exactly() -> None:
+    """Grips that agree on one pose give that pose (fit residual at round-off)."""
+    rng = np.random.default_rng(3)
+    k, G, A = 4, 5, 3
+    p_true = rng.normal(size=(k, G, 3))
+    q_true = quat_normalize(rng.normal(size=(k, G, 4)))
+    rel_p = rng.normal(scale=0.2, size=(k, A, 3))
+    rel_q = quat_normalize(rng.normal(size=(k, A, 4)))
+    p_imp = np.repeat(p_true[:, :, None], A, axis=2)
+    q_imp = np.repeat(q_true[:, :, None], A, axis=2)
+    gripping = np.ones((k, A), dtype=bool)
+    gripping[0, 2] = False
+    pos, quat = fit_rigid_grasp(p_imp, q_imp, rel_p, rel_q, gripping)
+    np.testing.assert_allclose(pos, p_true, atol=1e-12)
+    np.testing.assert_allclose(quat_angle(quat, q_true), 0.0, atol=1e-7)
 
 
 # --------------------------------------------------------------------------- failures

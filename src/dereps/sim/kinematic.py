@@ -35,12 +35,17 @@ Pipeline of :meth:`KinematicBackend.execute`
    grid step with ``time >= grasp.time``) the object attaches rigidly to the
    arm if the achieved TCP is within ``grasp.tolerance`` of the grasp point
    (object frame, at the object's pose at that instant); the TCP-to-object
-   transform is frozen then.  An object gripped by several arms follows the
-   mean of the poses implied by each gripping arm (positions averaged,
-   quaternions averaged after alignment to the first gripping arm's, then
-   normalised); the spread of the implied positions is reported as
-   ``info["grasp_strain_m"]``.  Ungripped objects stay put; there is no
-   release, gravity or contact.
+   transform is frozen then.  An object gripped by several arms takes the
+   rigid pose that best fits all its grips (:func:`fit_rigid_grasp`): each
+   gripping arm contributes its grasp point and three points
+   ``GRIP_SCALE`` = 2 cm from it along the object's axes, as its implied
+   pose places them; the pose is their weighted least-squares (Kabsch) fit.
+   So a board held at both ends pitches with the height difference of the
+   grippers (``dz / span``), as a rigid board in two grips does, and rotates
+   about the line between the grips with the grippers' attitudes.  The
+   largest distance of an implied position from the object's position is
+   reported as ``info["grasp_strain_m"]``.
+   Ungripped objects stay put; there is no release, gravity or contact.
 5. The base body is fixed at its initial pose, also for a free-floating
    rig (``Rig.space(..., floating=True)``): the kinematic backend treats
    every base as fixed, so ``base_pos``/``base_quat`` are constant, the
@@ -64,6 +69,7 @@ from dereps.errors import ConfigError, InvalidInputError, UnknownNameError
 from dereps.robots.panda import N_JOINTS, Q_MAX, Q_MIN, QD_MAX, QDD_MAX
 from dereps.robots.rig import Rig
 from dereps.rotations import (
+    matrix_to_quat,
     quat_align,
     quat_conjugate,
     quat_multiply,
@@ -75,7 +81,10 @@ from dereps.sim.backend import validate_command
 from dereps.sim.rollout import PoseCommand, Rollout
 from dereps.sim.scene import Scene
 
-__all__ = ["KinematicBackend", "track_interval", "joint_limit_arrays"]
+__all__ = ["KinematicBackend", "track_interval", "joint_limit_arrays", "fit_rigid_grasp", "GRIP_SCALE"]
+
+GRIP_SCALE = 0.02
+"""Distance of a grip's three orientation points from its grasp point, m (finger-pad scale)."""
 
 
 class KinematicBackend:
@@ -364,10 +373,18 @@ class KinematicBackend:
                 p_mean = np.einsum("kgai,ka->kgi", p_imp, w)
                 first = np.argmax(att, axis=1)  # first gripping arm
                 q_ref = np.take_along_axis(q_imp, first[:, None, None, None], axis=2)
+                # one gripping arm: its implied pose (the mean of one)
                 q_mean = quat_normalize(np.einsum("kgai,ka->kgi", quat_align(q_imp, q_ref), w))
-                P[rows, gs:] = p_mean
-                Q[rows, gs:] = q_mean
-                spread = np.linalg.norm(p_imp - p_mean[:, :, None], axis=-1)  # (k, G', A)
+                pose_p, pose_q = p_mean.copy(), q_mean
+                multi = att.sum(axis=1) >= 2
+                if multi.any():  # several: the rigid fit to all grips
+                    pf, qf = fit_rigid_grasp(p_imp[multi], q_imp[multi], rel_p[rows][multi],
+                                             rel_q[rows][multi], att[multi])
+                    pose_p[multi] = pf
+                    pose_q[multi] = quat_align(qf, q_ref[multi][:, :, 0])
+                P[rows, gs:] = pose_p
+                Q[rows, gs:] = pose_q
+                spread = np.linalg.norm(p_imp - pose_p[:, :, None], axis=-1)  # (k, G', A)
                 strain[rows, o] = np.maximum(
                     strain[rows, o], np.max(np.where(att[:, None], spread, 0.0), axis=(1, 2))
                 )
@@ -375,6 +392,55 @@ class KinematicBackend:
             obj_quat[:, :, o] = Q
         info = {"grasped": grasped, "grasp_distance_m": distance, "grasp_strain_m": strain}
         return obj_pos, obj_quat, info
+
+
+def fit_rigid_grasp(
+    p_imp: NDArray, q_imp: NDArray, rel_p: NDArray, rel_q: NDArray, gripping: NDArray
+) -> tuple[NDArray, NDArray]:
+    """Rigid pose of an object held by several grips, by a weighted Kabsch fit.
+
+    Parameters
+    ----------
+    p_imp : ndarray, shape (k, G, A, 3)
+        Object position implied by each arm's grip, m.
+    q_imp : ndarray, shape (k, G, A, 4)
+        Object orientation implied by each arm's grip, (w, x, y, z).
+    rel_p : ndarray, shape (k, A, 3)
+        Object origin in each arm's TCP frame (frozen at the grasp), m.
+    rel_q : ndarray, shape (k, A, 4)
+        Object orientation in each arm's TCP frame.
+    gripping : ndarray of bool, shape (k, A)
+        Which arms hold the object (at least one per row).
+
+    Returns
+    -------
+    pos : ndarray, shape (k, G, 3)
+    quat : ndarray, shape (k, G, 4)
+        The pose minimising the squared distances of every gripping arm's
+        grasp point and its three points ``GRIP_SCALE`` along the object's
+        axes from where that arm's implied pose puts them.  With one
+        gripping arm it is that arm's implied pose.
+    """
+    # grasp point of each arm in the object frame: the TCP origin, c = -R(rel_q)^T rel_p
+    c = -np.einsum("kaji,kaj->kai", quat_to_matrix(rel_q), rel_p)  # (k, A, 3)
+    offsets = np.vstack([np.zeros(3), GRIP_SCALE * np.eye(3)])  # (4, 3)
+    Y = c[:, :, None] + offsets  # (k, A, 4, 3) object-frame points
+    Z = p_imp[:, :, :, None] + np.einsum("kgaij,kapj->kgapi", quat_to_matrix(q_imp), Y)  # world
+    w = np.broadcast_to(gripping[:, :, None].astype(float), Y.shape[:3])
+    w = w / w.sum(axis=(1, 2), keepdims=True)  # (k, A, 4)
+    y_bar = np.einsum("kap,kapi->ki", w, Y)  # (k, 3)
+    z_bar = np.einsum("kap,kgapi->kgi", w, Z)  # (k, G, 3)
+    Yc = Y - y_bar[:, None, None]
+    Zc = Z - z_bar[:, :, None, None]
+    H = np.einsum("kap,kapi,kgapj->kgij", w, Yc, Zc)  # (k, G, 3, 3)
+    U, _, Vt = np.linalg.svd(H)  # H = U S V^T; the rotation is R = V diag(1, 1, det) U^T
+    V, Ut = np.swapaxes(Vt, -1, -2), np.swapaxes(U, -1, -2)
+    d = np.sign(np.linalg.det(V @ Ut))
+    V = V.copy()
+    V[..., :, 2] *= np.where(d == 0, 1.0, d)[..., None]  # a proper rotation, never a reflection
+    R = V @ Ut
+    pos = z_bar - np.einsum("kgij,kj->kgi", R, y_bar)
+    return pos, matrix_to_quat(R)
 
 
 # --------------------------------------------------------------------------- tracking model

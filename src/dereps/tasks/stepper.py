@@ -60,7 +60,8 @@ One control step, the execution model of ``KinematicBackend``
 4. Grasps exactly as ``KinematicBackend``: at the first grid step with
    ``t >= grasp.time`` the object attaches rigidly to the arm if the
    achieved TCP is within ``grasp.tolerance`` of the grasp point; an object
-   held by several arms follows the mean of the implied poses.
+   held by several arms takes the rigid fit to its grips
+   (:func:`dereps.sim.kinematic.fit_rigid_grasp`).
 
 Agreement with the episodic backend
 -----------------------------------
@@ -108,7 +109,12 @@ from dereps.rotations import (
     quat_to_matrix,
     rotate,
 )
-from dereps.sim.kinematic import KinematicBackend, joint_limit_arrays, track_interval
+from dereps.sim.kinematic import (
+    KinematicBackend,
+    fit_rigid_grasp,
+    joint_limit_arrays,
+    track_interval,
+)
 from dereps.sim.rollout import Rollout
 from dereps.tasks.spec import TaskSpec
 
@@ -659,6 +665,12 @@ class TaskStepper:
         first = np.argmax(att, axis=1)
         q_ref = np.take_along_axis(q_imp, first[:, None, None], axis=1)
         q_mean = quat_normalize(np.einsum("nai,na->ni", quat_align(q_imp, q_ref), w))
+        multi = att.sum(axis=1) >= 2
+        if multi.any():  # several grips: the rigid fit, as in KinematicBackend
+            pf, qf = fit_rigid_grasp(p_imp[multi][:, None], q_imp[multi][:, None], self._rel_p[multi, o],
+                                     self._rel_q[multi, o], att[multi])
+            p_mean[multi] = pf[:, 0]
+            q_mean[multi] = quat_align(qf[:, 0], q_ref[multi][:, 0])
         return p_mean, q_mean
 
     def _update_strain(self, o: int, ee_pos: NDArray, ee_quat: NDArray, ee_R: NDArray) -> None:
