@@ -85,6 +85,9 @@ def synthesize_demos(
         bias_pos=d.bias_pos,
         bias_rot=d.bias_rot,
         path_noise=d.path_noise,
+        carry_from=d.carry_from,
+        carry_pos_noise=d.carry_pos_noise,
+        carry_rot_noise=d.carry_rot_noise,
     )
     return demonstrate(keys, rng, cfg)
 

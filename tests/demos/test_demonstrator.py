@@ -10,7 +10,15 @@ import pytest
 from dereps.demos import Demonstration, DemonstratorConfig, KeyPose, demonstrate
 from dereps.demos.demonstrator import _evaluate, _sample_plans, min_jerk
 from dereps.errors import ConfigError, InvalidInputError
-from dereps.rotations import quat_align, quat_angle, quat_normalize
+from dereps.rotations import (
+    quat_align,
+    quat_angle,
+    quat_conjugate,
+    quat_from_axis_angle,
+    quat_multiply,
+    quat_normalize,
+    rotate,
+)
 
 from .builders import make_keys
 
@@ -305,3 +313,84 @@ def test_keys_validation(keys):
     with pytest.raises(InvalidInputError, match="dt = 1.0 s is too coarse"):
         short = [KeyPose(0.0, keys[0].pos, keys[0].quat), KeyPose(0.5, keys[1].pos, keys[1].quat)]
         demonstrate(short, rng, DemonstratorConfig(dt=1.0))
+
+
+# --------------------------------------------------------------------------- carried object
+
+
+def carry_keys() -> list[KeyPose]:
+    """Two arms: approach, grasp a bar at t = 1 s, then carry it (lift, then turn it by 0.05 rad)."""
+    down = np.array([0.0, 1.0, 0.0, 0.0])
+    q_turn = quat_from_axis_angle([1.0, 0.0, 0.0], 0.05)
+    grasp = np.array([[0.5, 0.17, 0.12], [0.5, -0.17, 0.12]])
+    lift = grasp + [0.0, 0.0, 0.10]
+    turned = lift[0] + rotate(q_turn, lift - lift[0]) + [0.05, 0.0, 0.05]
+    return [
+        KeyPose(0.0, [[0.3, 0.35, 0.45], [0.3, -0.35, 0.45]], [down, down]),
+        KeyPose(1.0, grasp, [down, down], hold=0.3),
+        KeyPose(2.2, lift, [down, down]),
+        KeyPose(3.4, turned, quat_multiply(q_turn, np.stack([down, down])), hold=0.2),
+    ]
+
+
+def relative_pose(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Arm 1's position (T, 3) and orientation (T, 4) in arm 0's TCP frame."""
+    q0 = poses[:, 0, 3:]
+    p_rel = rotate(quat_conjugate(q0), poses[:, 1, :3] - poses[:, 0, :3])
+    return p_rel, quat_multiply(quat_conjugate(q0), poses[:, 1, 3:])
+
+
+def test_a_carried_object_keeps_the_arms_relative_pose() -> None:
+    """With no grip compliance the arms move rigidly together from the grasp on."""
+    cfg = DemonstratorConfig(n_demos=6, carry_from=1.0, carry_pos_noise=0.0, carry_rot_noise=0.0)
+    keys = carry_keys()
+    demos = demonstrate(keys, np.random.default_rng(4), cfg)
+    _, _, plans = _sample_plans(keys, np.random.default_rng(4), cfg)
+    spreads = []
+    for demo, plan in zip(demos, plans, strict=True):
+        carried = demo.time >= plan.arrive[1]
+        p_rel, q_rel = relative_pose(demo.poses[carried])
+        # rigid within the chord error r theta^2 / 8 = 0.11 mm of interpolating the turn linearly
+        np.testing.assert_allclose(p_rel, np.broadcast_to(p_rel[0], p_rel.shape), atol=2e-4)
+        np.testing.assert_allclose(quat_angle(q_rel, q_rel[0]), 0.0, atol=1e-9)
+        at_keys = np.abs(demo.time[None] - plan.arrive[1:, None]).argmin(axis=1)
+        p_key, _ = relative_pose(demo.poses[at_keys])
+        np.testing.assert_allclose(p_key, np.broadcast_to(p_key[0], p_key.shape), atol=1e-5)
+        spreads.append(p_rel[0])
+    # the grasp itself stays independent per arm: the relative pose differs between demos
+    assert np.std(np.array(spreads), axis=0).max() > 1e-3
+
+
+def test_grip_compliance_is_the_only_relative_motion_of_a_carry() -> None:
+    cfg = DemonstratorConfig(n_demos=200, carry_from=1.0, carry_pos_noise=1e-3, carry_rot_noise=2e-3)
+    keys = carry_keys()
+    _, _, plans = _sample_plans(keys, np.random.default_rng(5), cfg)
+    rel = []
+    for plan in plans:
+        p_rel, _ = relative_pose(np.concatenate([plan.pos, plan.quat], axis=-1))
+        rel.append(p_rel[2:] - p_rel[1])  # change since the grasp key
+    rel = np.array(rel)  # (D, 2, 3)
+    # two independent compliance draws of std 1 mm (plus arm 0's rotation noise on a 0.34 m lever)
+    std = rel.reshape(-1, 3).std(axis=0)
+    assert np.all(std > 1.2e-3) and np.all(std < 2.0e-3)
+
+
+def test_without_a_carry_the_demos_are_unchanged(keys) -> None:
+    a = demonstrate(keys, np.random.default_rng(7), DemonstratorConfig(n_demos=4))
+    b = demonstrate(keys, np.random.default_rng(7), DemonstratorConfig(n_demos=4, carry_pos_noise=0.3))
+    for x, y in zip(a, b, strict=True):
+        assert x.poses.tobytes() == y.poses.tobytes()
+
+
+def test_carry_validation() -> None:
+    keys = carry_keys()
+    with pytest.raises(InvalidInputError, match="carry_from = 3.5 s must be at or before"):
+        demonstrate(keys, np.random.default_rng(0), DemonstratorConfig(carry_from=3.5))
+    bad = list(keys)
+    bad[2] = KeyPose(2.2, bad[2].pos + [[0.0, 0.0, 0.0], [0.0, 0.0, 0.01]], bad[2].quat)
+    with pytest.raises(InvalidInputError, match=r"key 2 of arm 1 is not a rigid carry .*10.00 mm"):
+        demonstrate(bad, np.random.default_rng(0), DemonstratorConfig(carry_from=1.0))
+    with pytest.raises(ConfigError, match="carry_from must be a finite time"):
+        DemonstratorConfig(carry_from=float("nan"))
+    with pytest.raises(ConfigError, match=r"carry_rot_noise must be in \[0, 1\] rad"):
+        DemonstratorConfig(carry_rot_noise=-1.0)

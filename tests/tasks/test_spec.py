@@ -111,3 +111,19 @@ def test_invalid_toml(tmp_path: Path) -> None:
 def test_missing_file(tmp_path: Path) -> None:
     with pytest.raises(TaskFileError, match="does not exist"):
         load_task(tmp_path / "nope.toml")
+
+
+def test_carry_must_start_before_the_last_key() -> None:
+    data = _builtin("grasp")
+    assert parse_task(data).demonstrator.carry_from == 1.6
+    data["demonstrator"]["carry_from"] = 3.9
+    with pytest.raises(TaskFileError, match=r"demonstrator.carry_from = 3.9 s: must be at or before a key time"):
+        parse_task(data)
+    data["demonstrator"]["carry_from"] = "soon"
+    with pytest.raises(TaskFileError, match="demonstrator.carry_from must be a number"):
+        parse_task(data)
+
+
+def test_reward_supremum_of_each_kind() -> None:
+    assert load_task("assembly").reward_supremum == 0.0  # Eq. 34: minus a cost
+    assert load_task("grasp").reward_supremum == 1.0  # Eq. 33: exp(-cost)

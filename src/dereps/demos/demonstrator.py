@@ -27,7 +27,23 @@ key to key the way a human teacher would, and with a human's imperfections:
   and axis; its standard deviation at mid-move is ``path_noise`` and it
   vanishes, with its first two derivatives, at the key instants, so the
   demonstrations pass exactly through their (noisy, biased) key poses and
-  stay twice continuously differentiable.
+  stay twice continuously differentiable;
+* optionally, **a carried object** (``carry_from``): from the first key at or
+  after ``carry_from`` on, the arms hold one rigid object (a board carried
+  with both hands), so their poses are no longer independent.  Every later
+  key pose of arm ``a`` follows arm 0's realised motion rigidly,
+  ``p_a(k) = p_0(k) + R_k (p_a(c) - p_0(c))`` and ``q_a(k) = R_k q_a(c)``
+  with ``R_k = q_0(k) q_0(c)^*`` (``c`` the first carried key), plus a small
+  per-arm grip compliance (``carry_pos_noise`` m and ``carry_rot_noise`` rad
+  per axis, every arm independently); the path noise of the carried moves
+  is arm 0's for every arm.  The noise, bias and timing of the carry are
+  therefore common to the arms, as they are when a human carries a board:
+  the demonstrations' covariance then couples the arms, and the
+  demonstrations' mean still misses (its attitude error is the common bias
+  and noise).  The nominal keys after ``c`` must be such a carry (checked,
+  1 mm / 1 mrad).  Between keys each arm is interpolated as above, so a
+  carried turn by ``theta`` with the arms ``r`` apart departs from rigidity
+  by about ``r theta^2 / 8`` mid-move (4 um for 10 mrad and 0.34 m).
 
 Each demonstration starts at ``keys[0].time`` and is sampled every ``dt``
 seconds until the end of the last key's hold (the final sample lies less
@@ -49,7 +65,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from dereps.demos.demonstration import Demonstration
 from dereps.errors import ConfigError, InvalidInputError
-from dereps.rotations import quat_align, quat_conjugate, quat_exp, quat_multiply
+from dereps.rotations import quat_align, quat_angle, quat_conjugate, quat_exp, quat_multiply, rotate
 
 __all__ = ["KeyPose", "DemonstratorConfig", "demonstrate", "min_jerk"]
 
@@ -142,6 +158,14 @@ class DemonstratorConfig:
     path_noise : float
         Standard deviation per axis of the smooth path noise at mid-move, m,
         ``[0, 1]``; zero at the key instants.
+    carry_from : float or None
+        Time, s, from which the arms carry one object rigidly (see the module
+        docstring); None: the arms move independently.  Has no effect with
+        one arm.
+    carry_pos_noise : float
+        Per-arm grip compliance while carrying, position std per axis, m, ``[0, 1]``.
+    carry_rot_noise : float
+        Per-arm grip compliance while carrying, rotation std per axis, rad, ``[0, 1]``.
 
     Raises
     ------
@@ -158,8 +182,17 @@ class DemonstratorConfig:
     bias_pos: float = 0.012
     bias_rot: float = 0.01
     path_noise: float = 0.002
+    carry_from: float | None = None
+    carry_pos_noise: float = 0.001
+    carry_rot_noise: float = 0.002
 
     def __post_init__(self) -> None:
+        cf = self.carry_from
+        if cf is not None:
+            if isinstance(cf, (bool, np.bool_)) or not isinstance(cf, (int, float, np.integer, np.floating)) \
+                    or not math.isfinite(float(cf)):
+                raise ConfigError(f"carry_from must be a finite time in s or None, got {cf!r}")
+            object.__setattr__(self, "carry_from", float(cf))
         n = self.n_demos
         if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)) or n < 2:
             raise ConfigError(f"n_demos must be an integer >= 2, got {n!r}")
@@ -172,8 +205,11 @@ class DemonstratorConfig:
             "bias_pos": (0.0, 1.0, True),
             "bias_rot": (0.0, 1.0, True),
             "path_noise": (0.0, 1.0, True),
+            "carry_pos_noise": (0.0, 1.0, True),
+            "carry_rot_noise": (0.0, 1.0, True),
         }
-        units = {"dt": "s", "key_rot_noise": "rad", "bias_rot": "rad", "timing_jitter": ""}
+        units = {"dt": "s", "key_rot_noise": "rad", "bias_rot": "rad", "timing_jitter": "",
+                 "carry_rot_noise": "rad"}
         for name, (lo, hi, closed_lo) in ranges.items():
             v = getattr(self, name)
             interval = f"{'[' if closed_lo else '('}{lo:g}, {hi:g}]"
@@ -350,6 +386,31 @@ def _sample_plans(
             f"{moves.sum() + holds.sum():g} s"
         )
 
+    carry = None  # index of the first carried key
+    if c.carry_from is not None and n_arms >= 2:
+        later = [i for i, k in enumerate(keys) if k.time >= c.carry_from - 1e-12]
+        if not later or later[0] == n - 1:
+            times = ", ".join(f"{k.time:g}" for k in keys)
+            raise InvalidInputError(
+                f"carry_from = {c.carry_from:g} s must be at or before the time of a key pose "
+                f"that is not the last (key times: {times} s)"
+            )
+        carry = later[0]
+        # the nominal keys must themselves be a rigid carry led by arm 0
+        R = quat_multiply(nominal_quat[carry + 1:, :1], quat_conjugate(nominal_quat[carry:carry + 1, :1]))
+        p_pred = nominal_pos[carry + 1:, :1] + rotate(R, nominal_pos[carry] - nominal_pos[carry, :1])
+        q_pred = quat_multiply(R, nominal_quat[carry])
+        dp = np.linalg.norm(p_pred - nominal_pos[carry + 1:], axis=-1)
+        dq = quat_angle(q_pred, nominal_quat[carry + 1:])
+        if dp.max() > 1e-3 or dq.max() > 1e-3:
+            k, a = np.unravel_index(int(np.argmax(np.maximum(dp / 1e-3, dq / 1e-3))), dp.shape)
+            raise InvalidInputError(
+                f"carry_from = {c.carry_from:g} s: key {carry + 1 + k} of arm {a} is not a rigid "
+                f"carry of the key at {keys[carry].time:g} s ({dp[k, a] * 1e3:.2f} mm, "
+                f"{dq[k, a] * 1e3:.2f} mrad off; at most 1 mm and 1 mrad): the arms holding one "
+                f"object must keep their relative poses"
+            )
+
     bias_pos = c.bias_pos * _random_unit(rng, (n, n_arms))
     bias_rot = c.bias_rot * _random_unit(rng, (n, n_arms))
     biased_quat = quat_multiply(quat_exp(bias_rot), nominal_quat)
@@ -366,6 +427,9 @@ def _sample_plans(
             c.path_noise * math.sqrt(2.0 / _N_HARMONICS)
         )
         phase = rng.uniform(0.0, 2.0 * math.pi, (n - 1, _N_HARMONICS, n_arms, 3))
+        if carry is not None:
+            pos, quat, amp, phase = _carry(carry, pos, quat, amp, phase, rng, c)
+            quat = quat_align(quat, nominal_quat)
         arrive = np.empty(n)
         depart = np.empty(n)
         arrive[0] = keys[0].time
@@ -375,6 +439,35 @@ def _sample_plans(
                 arrive[i + 1] = depart[i] + move[i]
         plans.append(_Plan(arrive, depart, pos, quat, amp, phase))
     return bias_pos, bias_rot, plans
+
+
+def _carry(
+    c: int,
+    pos: NDArray[np.float64],
+    quat: NDArray[np.float64],
+    amp: NDArray[np.float64],
+    phase: NDArray[np.float64],
+    rng: np.random.Generator,
+    config: DemonstratorConfig,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Make the keys after ``c`` a rigid carry led by arm 0 (module docstring).
+
+    ``pos`` (n, A, 3), ``quat`` (n, A, 4), ``amp``/``phase`` (n - 1, H, A, 3)
+    are one demonstration's realised keys and path noise; new arrays are returned.
+    """
+    pos, quat, amp, phase = pos.copy(), quat.copy(), amp.copy(), phase.copy()
+    n, n_arms = pos.shape[:2]
+    later = np.arange(c + 1, n)
+    R = quat_multiply(quat[later, :1], quat_conjugate(quat[c : c + 1, :1]))  # (m, 1, 4)
+    pos[later] = pos[later, :1] + rotate(R, pos[c] - pos[c, :1])  # p_a(k) = p_0(k) + R_k (p_a(c) - p_0(c))
+    quat[later] = quat_multiply(R, quat[c])  # q_a(k) = R_k q_a(c)
+    m = later.size
+    pos[later] += rng.normal(0.0, 1.0, (m, n_arms, 3)) * config.carry_pos_noise
+    quat[later] = quat_multiply(quat_exp(rng.normal(0.0, 1.0, (m, n_arms, 3)) * config.carry_rot_noise),
+                                quat[later])
+    amp[c:] = amp[c:, :, :1]  # the carried moves share arm 0's path noise
+    phase[c:] = phase[c:, :, :1]
+    return pos, quat, amp, phase
 
 
 def _log_unflipped(d: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -35,6 +35,7 @@ __all__ = [
     "KeySpec",
     "DemonstratorSpec",
     "load_task",
+    "task_digest",
     "parse_task",
     "builtin_tasks",
     "KINDS",
@@ -261,6 +262,9 @@ class DemonstratorSpec:
     bias_pos: float = 0.012
     bias_rot: float = 0.01
     path_noise: float = 0.002
+    carry_from: float | None = None
+    carry_pos_noise: float = 0.001
+    carry_rot_noise: float = 0.002
 
 
 @dataclass(frozen=True)
@@ -318,6 +322,11 @@ class TaskSpec:
     def time(self) -> NDArray[np.float64]:
         """Command time grid ``(G,)``, s."""
         return np.linspace(0.0, self.duration, self.n_steps)
+
+    @property
+    def reward_supremum(self) -> float:
+        """The best reward the task can give: 0 for Eq. 34 (a negative cost), 1 for Eq. 33 (``exp(-cost)``)."""
+        return 1.0 if self.kind == "grasp" else 0.0
 
     def key_times(self) -> tuple[float, ...]:
         """Distinct instants of the targets, s, sorted."""
@@ -543,7 +552,15 @@ def parse_task(data: Mapping[str, Any], source: str = "<task>") -> TaskSpec:
             bias_pos=d.number("bias_pos", default=0.012, lo=0.0, hi=0.5),
             bias_rot=d.number("bias_rot", default=0.01, lo=0.0, hi=1.0),
             path_noise=d.number("path_noise", default=0.002, lo=0.0, hi=0.5),
+            carry_from=d.number("carry_from", default=None, lo=0.0, hi=duration),
+            carry_pos_noise=d.number("carry_pos_noise", default=0.001, lo=0.0, hi=0.5),
+            carry_rot_noise=d.number("carry_rot_noise", default=0.002, lo=0.0, hi=1.0),
         )
+        if dem.carry_from is not None and not any(k.time >= dem.carry_from for k in keys[:-1]):
+            raise TaskFileError(
+                f"demonstrator.carry_from = {dem.carry_from:g} s: must be at or before a key time "
+                f"other than the last ({', '.join(f'{t:g}' for t in times)} s)"
+            )
         d.done()
         root.done()
     except TaskFileError as exc:
@@ -558,6 +575,26 @@ def builtin_tasks() -> tuple[str, ...]:
     return tuple(sorted(p.name[:-5] for p in files.iterdir() if p.name.endswith(".toml")))
 
 
+def _task_bytes(name_or_path: str | Path) -> tuple[bytes, str]:
+    """Bytes and display name of a built-in task or a task file."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise TaskFileError(f"task file {str(p)!r} does not exist")
+        return p.read_bytes(), p.name
+    name = str(name_or_path)
+    if name not in builtin_tasks():
+        raise UnknownNameError("task", name, builtin_tasks())
+    return resources.files("dereps.tasks").joinpath(f"{name}.toml").read_bytes(), f"{name}.toml"
+
+
+def task_digest(name_or_path: str | Path) -> str:
+    """SHA-256 (hex) of a task file's bytes: tells whether two runs had the same task."""
+    import hashlib
+
+    return hashlib.sha256(_task_bytes(name_or_path)[0]).hexdigest()
+
+
 def load_task(name_or_path: str | Path) -> TaskSpec:
     """Load a built-in task by name (``"assembly"``, ``"grasp"``, ...) or a TOML file by path.
 
@@ -568,18 +605,7 @@ def load_task(name_or_path: str | Path) -> TaskSpec:
     TaskFileError
         The file is not valid TOML or fails validation.
     """
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        if not p.is_file():
-            raise TaskFileError(f"task file {str(p)!r} does not exist")
-        text = p.read_bytes()
-        source = p.name
-    else:
-        name = str(name_or_path)
-        if name not in builtin_tasks():
-            raise UnknownNameError("task", name, builtin_tasks())
-        text = resources.files("dereps.tasks").joinpath(f"{name}.toml").read_bytes()
-        source = f"{name}.toml"
+    text, source = _task_bytes(name_or_path)
     try:
         data = tomllib.loads(text.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
