@@ -224,8 +224,13 @@ class LearnConfig:
             raise ConfigError(f"n_demos must be >= 2, got {self.n_demos}")
         self.reps_config()  # validates K, epsilon and the mechanism parameters
 
-    def reps_config(self) -> REPSConfig:
-        """The :class:`REPSConfig` of this run."""
+    def reps_config(self, reward_reference: float = 0.0) -> REPSConfig:
+        """The :class:`REPSConfig` of this run.
+
+        ``reward_reference`` is the task's best possible reward
+        (:attr:`TaskSpec.reward_supremum`), the reference of expanded
+        search's stall test.
+        """
         return REPSConfig(
             kl_bound=self.kl_bound,
             n_rollouts=self.rollouts,
@@ -233,12 +238,13 @@ class LearnConfig:
             revisit=self.revisit,
             revisit_mode=self.revisit_mode,
             expand=ExpandedSearch(self.expansion_factor, self.expansion_threshold,
-                                  self.expansion_window) if self.expand else None,
+                                  self.expansion_window, reward_reference) if self.expand else None,
             buffer=BufferConfig(self.buffer_mix, self.buffer_capacity, decay=self.buffer_decay) if self.buffer else None,
         )
 
-    def make_optimizer(self, prior: Gaussian, demo_weights: np.ndarray | None) -> Optimizer:
-        """The optimiser of this run, started at ``prior``."""
+    def make_optimizer(self, prior: Gaussian, demo_weights: np.ndarray | None,
+                       reward_reference: float = 0.0) -> Optimizer:
+        """The optimiser of this run, started at ``prior`` (``reward_reference``: see :meth:`reps_config`)."""
         if self.optimizer == "cmaes":
             from dereps.search.cmaes import CMAES, CMAESConfig
 
@@ -247,7 +253,8 @@ class LearnConfig:
             from dereps.search.prompt import PROMPT, PROMPTConfig
 
             return PROMPT(prior, PROMPTConfig(n_rollouts=self.rollouts))
-        return REPS(prior, self.reps_config(), demo_weights=demo_weights if self.lfd else None)
+        return REPS(prior, self.reps_config(reward_reference),
+                    demo_weights=demo_weights if self.lfd else None)
 
     @property
     def method(self) -> str:
@@ -745,7 +752,7 @@ def _learn(
             "the demonstrations differ from those the checkpoint was written with; "
             "resume with the same demonstrations"
         )
-    search = config.make_optimizer(prior, demo_promp.demo_weights)
+    search = config.make_optimizer(prior, demo_promp.demo_weights, skill.task.reward_supremum)
     if state is not None:
         try:
             search.set_state({k[7:]: v for k, v in state.items() if k.startswith("search.")})

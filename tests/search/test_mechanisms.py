@@ -150,9 +150,25 @@ def test_expanded_search_active_rule():
     assert e.alpha([1.0, 1.0, 1.0]) == 1.4 and e.alpha([1.0, 2.0, 3.0]) == 1.0
     assert ExpandedSearch(1.2, threshold=np.inf).alpha([]) == 1.2  # literal Eq. 32 reading
     for bad in ({"factor": 0.9}, {"factor": 2.5}, {"threshold": -1.0}, {"window": 0},
-                {"window": 1.5}):
+                {"window": 1.5}, {"reference": np.nan}):
         with pytest.raises(ConfigError):
             ExpandedSearch(**bad)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_expanded_search_stall_test_is_shift_invariant_with_its_reference(seed):
+    """A constant added to the rewards and to the reference changes nothing."""
+    rng = np.random.default_rng(seed)
+    rewards = -np.abs(rng.normal(size=12)).cumsum()[::-1] * rng.uniform(0.1, 10.0)  # a cost falling
+    shift = rng.uniform(-5.0, 5.0)
+    plain = ExpandedSearch(threshold=0.25, window=3)
+    shifted = ExpandedSearch(threshold=0.25, window=3, reference=shift)
+    for n in range(len(rewards) + 1):
+        assert plain.active(rewards[:n]) == shifted.active(rewards[:n] + shift)
+    # exp(-cost) near its supremum 1: relative to |r| it looks stalled, relative to the gap it is not
+    r = np.exp(-np.array([0.10, 0.07, 0.05, 0.035]))  # the cost fell by 65 % in 3 updates
+    assert ExpandedSearch(threshold=0.25, window=3).active(r)
+    assert not ExpandedSearch(threshold=0.25, window=3, reference=1.0).active(r)
 
 
 def test_expanded_search_multiplies_by_alpha_only_when_stalled():

@@ -40,16 +40,24 @@ class ExpandedSearch:
         Stall threshold: expansion is active at update ``l`` when the
         reward of the mean changed by less than ``threshold`` relative to
         its magnitude over the last ``window`` accepted updates,
-        ``|r_l - r_{l-window}| <= threshold * |r_{l-window}|``.  A threshold
+        ``|r_l - r_{l-window}| <= threshold * |r_{l-window} - reference|``.  A threshold
         of ``inf`` applies ``alpha`` at every update (the literal reading of
         Eq. 32 with a constant ``alpha``).
     window : int
         Number of updates over which the change is measured (>= 1).
+    reference : float
+        The best reward the task can give (its supremum): the change is
+        measured relative to the remaining gap ``|r_{l-window} - reference|``
+        (the magnitude of the cost still to remove), so the test does not
+        depend on a constant added to the reward.  0 for a cost-shaped reward
+        such as Eq. 34 (then the gap is ``|r|``), 1 for ``exp(-cost)`` such as
+        Eq. 33.
     """
 
     factor: float = 1.3
     threshold: float = 0.25
     window: int = 3
+    reference: float = 0.0
 
     def __post_init__(self) -> None:
         if not (1.0 <= self.factor <= 2.0):
@@ -58,6 +66,8 @@ class ExpandedSearch:
             raise ConfigError(f"expansion threshold must be >= 0, got {self.threshold}")
         if int(self.window) != self.window or self.window < 1:
             raise ConfigError(f"expansion window must be an integer >= 1, got {self.window}")
+        if not np.isfinite(self.reference):
+            raise ConfigError(f"expansion reference must be finite, got {self.reference}")
 
     def active(self, mean_rewards: ArrayLike) -> bool:
         """Whether the search has stalled, given the accepted rewards of the mean so far."""
@@ -67,7 +77,7 @@ class ExpandedSearch:
         if r.size <= self.window:
             return False
         old, new = r[-1 - self.window], r[-1]
-        return bool(abs(new - old) <= self.threshold * max(abs(old), 1e-300))
+        return bool(abs(new - old) <= self.threshold * max(abs(old - self.reference), 1e-300))
 
     def alpha(self, mean_rewards: ArrayLike) -> float:
         """``alpha`` to apply now: ``factor`` when stalled, else 1 (Eq. 31)."""
