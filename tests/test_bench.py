@@ -450,3 +450,59 @@ def test_ctrl_c_keeps_finished_runs_and_the_same_command_completes(
     assert r.returncode == 0, r.stderr
     assert all(f.stat().st_mtime_ns == t for f, t in kept.items())
     assert comparable(load_strict(out / "results.json")) == comparable(undisturbed)
+
+
+def _children(pid: int) -> set[int]:
+    try:
+        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    except OSError:  # not Linux, or gone
+        return set()
+    return {int(c) for c in text.split()}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    return "\nState:\tZ" not in status  # a zombie has finished
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_sigterm_stops_the_workers_and_keeps_finished_runs(tmp_path: Path) -> None:
+    """A terminated benchmark exits 143 at once and leaves no worker running on."""
+    import signal
+    import time
+
+    out = tmp_path / "b"
+    # a run long enough to be in flight when the signal comes
+    args = ["bench", "--task", "grasp", "--backend", "kinematic", "--method", "reps", "--seeds", "2",
+            "--max-updates", "300", "--workers", "1", "--no-figures", "--out", str(out)]
+    p = subprocess.Popen([sys.executable, "-m", "dereps.cli", *args], env=_env(),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        workers: set[int] = set()
+        while time.monotonic() < deadline and p.poll() is None:
+            workers = {c for c in _children(p.pid) if any(
+                "spawn_main" in part for part in Path(f"/proc/{c}/cmdline").read_text().split("\0"))}
+            if workers:
+                break
+            time.sleep(0.05)
+        assert workers, "no worker process appeared"
+        time.sleep(2.0)  # the worker is running its first run
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=60)
+        waited = time.monotonic() - t0
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 143, err
+    assert "Traceback" not in err and "interrupted; finished runs are kept" in err
+    assert waited < 30  # it did not wait for the runs in flight (each takes about a minute)
+    deadline = time.monotonic() + 10
+    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(_alive(w) for w in workers)

@@ -3,7 +3,8 @@
 ``dereps bench`` runs every (method, seed) pair as an independent task on a
 local process pool or a Ray cluster, keeps each finished run's record on
 disk as soon as it arrives (``DIR/runs/METHOD/seedNNN.json``), skips finished
-runs when the same command is run again, retries a failed run once and
+runs when the same command is run again (same options and the same task
+file bytes; a change of dereps' code is not detected: use a new DIR), retries a failed run once and
 reports (never drops) a run that fails twice (its record has an ``"error"``
 entry and ``attempts``; running the command again retries it).  A worker
 process that dies (killed, out of memory) is a failed attempt of the run it
@@ -128,7 +129,10 @@ class BenchConfig:
 
     def specs(self) -> list[dict[str, Any]]:
         """One plain-dict run spec per (method, seed)."""
+        from dereps.tasks.spec import task_digest
+
         base = {k: v for k, v in asdict(self).items() if k not in ("methods", "seeds", "workers", "ray")}
+        base["task_sha256"] = task_digest(self.task)  # an edited task file is another benchmark
         return [dict(base, method=m, seed=s) for m in self.methods for s in range(self.seeds)]
 
 
@@ -352,9 +356,19 @@ class _LocalExecutor:
         done, _ = self.cf.wait(pending, return_when=self.cf.FIRST_COMPLETED)
         return list(done)
 
-    def shutdown(self) -> None:
+    def shutdown(self, abort: bool = False) -> None:
+        """Stop the pools; ``abort`` (an interrupt) also terminates the runs in flight.
+
+        Without it an interrupted benchmark would wait for its running runs,
+        or leave their worker processes running on after it exits.
+        """
         for pool in self.pools.values():
-            pool.shutdown(wait=True, cancel_futures=True)
+            pool.shutdown(wait=not abort, cancel_futures=True)
+        if abort:
+            for child in self.mp.active_children():
+                child.terminate()
+            for child in self.mp.active_children():
+                child.join(timeout=10)
 
 
 class _RayExecutor:
@@ -399,7 +413,7 @@ class _RayExecutor:
         done, _ = self.ray.wait(pending, num_returns=1)
         return list(done)
 
-    def shutdown(self) -> None:
+    def shutdown(self, abort: bool = False) -> None:
         if self.started:  # a cluster (or connection) this benchmark opened
             self.ray.shutdown()
 
@@ -470,6 +484,7 @@ def run_bench(config: BenchConfig, out: str | Path, *, progress: bool = False,
             def launch(a: _Attempt) -> None:
                 pending[ex.submit(a.spec, isolated=a.isolated)] = a
 
+            aborted = True
             try:
                 out.mkdir(parents=True, exist_ok=True)
                 for spec in todo:
@@ -498,8 +513,9 @@ def run_bench(config: BenchConfig, out: str | Path, *, progress: bool = False,
                         records[key] = rec
                         if bar is not None:
                             bar[0].update(bar[1], advance=1)
+                aborted = False
             finally:
-                ex.shutdown()
+                ex.shutdown(abort=aborted)
                 if bar is not None:
                     bar[0].stop()
     results = strict_json(aggregate(config, records))

@@ -236,17 +236,25 @@ def bench(
     from dereps.bench import BENCH_METHODS, BenchConfig, run_bench
 
     cmd = shlex.join(["dereps", *sys.argv[1:]])
+    previous = signal.getsignal(signal.SIGTERM)
+    try:
+        signal.signal(signal.SIGTERM, _on_sigterm)  # stop the workers too, keep finished runs
+    except ValueError:  # pragma: no cover - not the main thread
+        previous = None
     try:
         cfg = BenchConfig(task=task, methods=tuple(method or BENCH_METHODS), seeds=seeds,
                           backend=backend, max_updates=max_updates, rollouts=rollouts,
                           kl_bound=kl_bound, workers=workers, ray=ray)
         res = run_bench(cfg, out, progress=sys.stderr.isatty(), command=cmd, figures=figures)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         typer.secho(f"interrupted; finished runs are kept in {out}/runs/. Run the same command "
                     "again to complete the benchmark.", err=True, fg="yellow")
-        raise typer.Exit(130) from None
+        raise typer.Exit(128 + (signal.SIGTERM if isinstance(exc, _Terminated) else signal.SIGINT)) from None
     except (DerepsError, OSError) as exc:
         _fail(exc)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     from dereps.bench import results_markdown
 
     typer.echo(results_markdown(res))
