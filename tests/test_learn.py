@@ -265,6 +265,18 @@ def test_resume_needs_a_checkpoint_and_the_same_config(tmp_path: Path) -> None:
         learn(cfg(max_updates=2, rollouts=17), out, resume=True)
 
 
+def test_a_finished_run_resumed_with_a_larger_budget_equals_the_longer_run(tmp_path: Path) -> None:
+    longer = tmp_path / "longer"
+    learn(cfg(max_updates=7), longer, figures=False)
+    out = tmp_path / "run"
+    assert learn(cfg(max_updates=4), out, figures=False).updates == 4
+    assert learn(cfg(max_updates=7), out, resume=True, figures=False).updates == 7
+    for name in ("history.csv", "policy.npz", "trajectory.npz"):
+        assert (out / name).read_bytes() == (longer / name).read_bytes(), name
+    with pytest.raises(DerepsError, match=r"the checkpoint is at update 7; resume with max_updates >= 7 \(got 5\)"):
+        learn(cfg(max_updates=5), out, resume=True, figures=False)
+
+
 def test_a_locked_run_directory_is_refused(tmp_path: Path) -> None:
     out = tmp_path / "run"
     learn(cfg(max_updates=2), out, figures=False)

@@ -652,7 +652,9 @@ def learn(
         Continue the run in ``out_dir`` from its checkpoint.  The result is
         bitwise the same as an uninterrupted run with the same config
         (``policy.npz``, ``history.csv`` and ``trajectory.npz`` byte for
-        byte).  A corrupted ``checkpoint.npz`` is reported and the previous
+        byte).  Only ``max_updates`` (and ``threads``) may differ from the
+        checkpoint's config: a finished run resumed with a larger budget
+        continues to it, the same as a run started with that budget.  A corrupted ``checkpoint.npz`` is reported and the previous
         one (``checkpoint.prev.npz``) used, with a warning on stderr.
     force : bool
         Overwrite a previous run in ``out_dir`` (only dereps' own files are
@@ -708,8 +710,10 @@ def _load_resume_state(ckpt_path: Path, config: LearnConfig) -> tuple[dict[str, 
             f"warning: {exc}; resuming from the previous checkpoint {prev.name} "
             f"(update {int(state.get('search.updates', -1))})\n"
         )
-    saved = {k: v for k, v in meta.get("config", {}).items() if k != "threads"}
-    now = {k: v for k, v in config.to_json().items() if k != "threads"}
+    # the budget may change: a run is a prefix of a longer one (nothing else depends on it)
+    free = ("threads", "max_updates")
+    saved = {k: v for k, v in meta.get("config", {}).items() if k not in free}
+    now = {k: v for k, v in config.to_json().items() if k not in free}
     if saved != now:
         diff = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
         raise CheckpointError(
@@ -721,6 +725,12 @@ def _load_resume_state(ckpt_path: Path, config: LearnConfig) -> tuple[dict[str, 
             raise CheckpointError(f"checkpoint {ckpt_path} lacks {key!r}; it was not written by learn()")
     if "history" not in state:
         raise CheckpointError(f"checkpoint {ckpt_path} lacks the history; it was not written by learn()")
+    done = int(np.asarray(state.get("search.updates", 0)))
+    if config.max_updates < done:
+        raise CheckpointError(
+            f"the checkpoint is at update {done}; resume with max_updates >= {done} "
+            f"(got {config.max_updates})"
+        )
     return state, meta
 
 
