@@ -114,7 +114,10 @@ def learning_figures(out: Path, skill: Any, demo_promp: Any, demos: Sequence[Any
         from dereps.sim.mujoco.render import render_frame, save_png
 
         ro = skill.rollout(weights[None])
-        for t in task.key_times():
+        times = set(task.key_times())
+        if task.attitude is not None:  # grasping: also where the transport ends
+            times.add(min(task.attitude.end, float(task.time[-1])))
+        for t in sorted(times):
             img = render_frame(skill.backend, rollout=ro, sample=0, time=t, width=800, height=600)
             paths.append(save_png(img, figdir / f"skill_t{t:.2f}s.png"))
     return paths
