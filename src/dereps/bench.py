@@ -362,13 +362,16 @@ class _LocalExecutor:
         Without it an interrupted benchmark would wait for its running runs,
         or leave their worker processes running on after it exits.
         """
+        # the pools' own worker processes (a private attribute: the executor
+        # has no public way to stop a running task before Python 3.14)
+        workers = [w for pool in self.pools.values() for w in (getattr(pool, "_processes", None) or {}).values()]
         for pool in self.pools.values():
             pool.shutdown(wait=not abort, cancel_futures=True)
         if abort:
-            for child in self.mp.active_children():
-                child.terminate()
-            for child in self.mp.active_children():
-                child.join(timeout=10)
+            for w in workers:
+                w.terminate()
+            for w in workers:
+                w.join(timeout=10)
 
 
 class _RayExecutor:

@@ -11,9 +11,11 @@ command that resumes the run and exits with ``128 + signal`` (130, 143).
 
 from __future__ import annotations
 
+import contextlib
 import shlex
 import signal
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
@@ -61,6 +63,20 @@ class _Terminated(KeyboardInterrupt):
 
 def _on_sigterm(signum: int, frame: Any) -> None:
     raise _Terminated()
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """Within the block SIGTERM raises :class:`_Terminated` (a KeyboardInterrupt)."""
+    try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # pragma: no cover - not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _resume_command() -> str:
@@ -116,47 +132,40 @@ def learn(
     from dereps.learn import METHODS, LearnConfig
     from dereps.learn import learn as run
 
-    previous = signal.getsignal(signal.SIGTERM)
-    try:
-        signal.signal(signal.SIGTERM, _on_sigterm)
-    except ValueError:  # pragma: no cover - not the main thread
-        previous = None
-    try:
-        flags: dict[str, Any] = {k: v for k, v in (("revisit", revisit), ("expand", expand), ("buffer", buffer),
-                                   ("lfd", lfd)) if v is not None}
-        if method is not None:
-            from dereps.errors import UnknownNameError
+    with _sigterm_as_interrupt():
+        try:
+            flags: dict[str, Any] = {k: v for k, v in (("revisit", revisit), ("expand", expand), ("buffer", buffer),
+                                       ("lfd", lfd)) if v is not None}
+            if method is not None:
+                from dereps.errors import UnknownNameError
 
-            if method not in METHODS:
-                raise UnknownNameError("method", method, METHODS)
-            optimizer, *mech = METHODS[method]
-            base: dict[str, Any] = dict(zip(("revisit", "expand", "buffer", "lfd"), mech, strict=True))
-        else:
-            optimizer, base = "reps", {"revisit": True, "expand": True, "buffer": True, "lfd": True}
-        cfg = LearnConfig(
-            task=str(task_file) if task_file else task, backend=backend, optimizer=optimizer,
-            seed=seed, max_updates=max_updates, rollouts=rollouts, kl_bound=kl_bound,
-            n_basis=n_basis, n_demos=n_demos, demos=str(demos) if demos else None,
-            stop_at_threshold=stop_at_threshold, revisit_mode=revisit_mode,
-            buffer_decay=buffer_decay, threads=threads, **{**base, **flags},
-        )
-        res = run(cfg, out, resume=resume, force=force, progress=sys.stderr.isatty(), figures=figures)
-    except KeyboardInterrupt as exc:
-        code = 128 + (signal.SIGTERM if isinstance(exc, _Terminated) else signal.SIGINT)
-        done = _checkpointed_update(out)
-        if done is None:
-            typer.secho("interrupted before the first checkpoint; nothing to resume", err=True,
-                        fg="yellow")
-        else:
-            typer.secho(
-                f"interrupted; the checkpoint of update {done} is intact. Resume with:\n"
-                f"  {_resume_command()}", err=True, fg="yellow")
-        raise typer.Exit(code) from None
-    except (DerepsError, OSError) as exc:
-        _fail(exc)
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+                if method not in METHODS:
+                    raise UnknownNameError("method", method, METHODS)
+                optimizer, *mech = METHODS[method]
+                base: dict[str, Any] = dict(zip(("revisit", "expand", "buffer", "lfd"), mech, strict=True))
+            else:
+                optimizer, base = "reps", {"revisit": True, "expand": True, "buffer": True, "lfd": True}
+            cfg = LearnConfig(
+                task=str(task_file) if task_file else task, backend=backend, optimizer=optimizer,
+                seed=seed, max_updates=max_updates, rollouts=rollouts, kl_bound=kl_bound,
+                n_basis=n_basis, n_demos=n_demos, demos=str(demos) if demos else None,
+                stop_at_threshold=stop_at_threshold, revisit_mode=revisit_mode,
+                buffer_decay=buffer_decay, threads=threads, **{**base, **flags},
+            )
+            res = run(cfg, out, resume=resume, force=force, progress=sys.stderr.isatty(), figures=figures)
+        except KeyboardInterrupt as exc:
+            code = 128 + (signal.SIGTERM if isinstance(exc, _Terminated) else signal.SIGINT)
+            done = _checkpointed_update(out)
+            if done is None:
+                typer.secho("interrupted before the first checkpoint; nothing to resume", err=True,
+                            fg="yellow")
+            else:
+                typer.secho(
+                    f"interrupted; the checkpoint of update {done} is intact. Resume with:\n"
+                    f"  {_resume_command()}", err=True, fg="yellow")
+            raise typer.Exit(code) from None
+        except (DerepsError, OSError) as exc:
+            _fail(exc)
     status = "reached the threshold" if res.updates_to_threshold is not None else "did not reach the threshold"
     typer.echo(f"{res.task} on {res.backend}: {status} "
                f"(updates to threshold: {res.updates_to_threshold}, updates: {res.updates}, "
@@ -236,25 +245,18 @@ def bench(
     from dereps.bench import BENCH_METHODS, BenchConfig, run_bench
 
     cmd = shlex.join(["dereps", *sys.argv[1:]])
-    previous = signal.getsignal(signal.SIGTERM)
-    try:
-        signal.signal(signal.SIGTERM, _on_sigterm)  # stop the workers too, keep finished runs
-    except ValueError:  # pragma: no cover - not the main thread
-        previous = None
-    try:
-        cfg = BenchConfig(task=task, methods=tuple(method or BENCH_METHODS), seeds=seeds,
-                          backend=backend, max_updates=max_updates, rollouts=rollouts,
-                          kl_bound=kl_bound, workers=workers, ray=ray)
-        res = run_bench(cfg, out, progress=sys.stderr.isatty(), command=cmd, figures=figures)
-    except KeyboardInterrupt as exc:
-        typer.secho(f"interrupted; finished runs are kept in {out}/runs/. Run the same command "
-                    "again to complete the benchmark.", err=True, fg="yellow")
-        raise typer.Exit(128 + (signal.SIGTERM if isinstance(exc, _Terminated) else signal.SIGINT)) from None
-    except (DerepsError, OSError) as exc:
-        _fail(exc)
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+    with _sigterm_as_interrupt():
+        try:
+            cfg = BenchConfig(task=task, methods=tuple(method or BENCH_METHODS), seeds=seeds,
+                              backend=backend, max_updates=max_updates, rollouts=rollouts,
+                              kl_bound=kl_bound, workers=workers, ray=ray)
+            res = run_bench(cfg, out, progress=sys.stderr.isatty(), command=cmd, figures=figures)
+        except KeyboardInterrupt as exc:
+            typer.secho(f"interrupted; finished runs are kept in {out}/runs/. Run the same command "
+                        "again to complete the benchmark.", err=True, fg="yellow")
+            raise typer.Exit(128 + (signal.SIGTERM if isinstance(exc, _Terminated) else signal.SIGINT)) from None
+        except (DerepsError, OSError) as exc:
+            _fail(exc)
     from dereps.bench import results_markdown
 
     typer.echo(results_markdown(res))

@@ -654,8 +654,9 @@ def learn(
         (``policy.npz``, ``history.csv`` and ``trajectory.npz`` byte for
         byte).  Only ``max_updates`` (and ``threads``) may differ from the
         checkpoint's config: a finished run resumed with a larger budget
-        continues to it, the same as a run started with that budget.  A corrupted ``checkpoint.npz`` is reported and the previous
-        one (``checkpoint.prev.npz``) used, with a warning on stderr.
+        continues to it, the same as a run started with that budget.  A
+        corrupted ``checkpoint.npz`` is reported and the previous one
+        (``checkpoint.prev.npz``) used, with a warning on stderr.
     force : bool
         Overwrite a previous run in ``out_dir`` (only dereps' own files are
         deleted, and only once the new run has been validated).
@@ -725,7 +726,7 @@ def _load_resume_state(ckpt_path: Path, config: LearnConfig) -> tuple[dict[str, 
             raise CheckpointError(f"checkpoint {ckpt_path} lacks {key!r}; it was not written by learn()")
     if "history" not in state:
         raise CheckpointError(f"checkpoint {ckpt_path} lacks the history; it was not written by learn()")
-    done = int(np.asarray(state.get("search.updates", 0)))
+    done = int(meta.get("updates", 0))
     if config.max_updates < done:
         raise CheckpointError(
             f"the checkpoint is at update {done}; resume with max_updates >= {done} "

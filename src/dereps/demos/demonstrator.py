@@ -397,9 +397,7 @@ def _sample_plans(
             )
         carry = later[0]
         # the nominal keys must themselves be a rigid carry led by arm 0
-        R = quat_multiply(nominal_quat[carry + 1:, :1], quat_conjugate(nominal_quat[carry:carry + 1, :1]))
-        p_pred = nominal_pos[carry + 1:, :1] + rotate(R, nominal_pos[carry] - nominal_pos[carry, :1])
-        q_pred = quat_multiply(R, nominal_quat[carry])
+        p_pred, q_pred = _rigid_carry(carry, nominal_pos, nominal_quat)
         dp = np.linalg.norm(p_pred - nominal_pos[carry + 1:], axis=-1)
         dq = quat_angle(q_pred, nominal_quat[carry + 1:])
         if dp.max() > 1e-3 or dq.max() > 1e-3:
@@ -441,6 +439,18 @@ def _sample_plans(
     return bias_pos, bias_rot, plans
 
 
+def _rigid_carry(
+    c: int, pos: NDArray[np.float64], quat: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Key poses ``(n - c - 1, A, 3|4)`` after key ``c`` if every arm follows arm 0 rigidly.
+
+    ``p_a(k) = p_0(k) + R_k (p_a(c) - p_0(c))`` and ``q_a(k) = R_k q_a(c)`` with
+    ``R_k = q_0(k) q_0(c)^*``, from keys ``pos`` (n, A, 3) and ``quat`` (n, A, 4).
+    """
+    R = quat_multiply(quat[c + 1:, :1], quat_conjugate(quat[c : c + 1, :1]))  # (m, 1, 4)
+    return pos[c + 1:, :1] + rotate(R, pos[c] - pos[c, :1]), quat_multiply(R, quat[c])
+
+
 def _carry(
     c: int,
     pos: NDArray[np.float64],
@@ -458,9 +468,7 @@ def _carry(
     pos, quat, amp, phase = pos.copy(), quat.copy(), amp.copy(), phase.copy()
     n, n_arms = pos.shape[:2]
     later = np.arange(c + 1, n)
-    R = quat_multiply(quat[later, :1], quat_conjugate(quat[c : c + 1, :1]))  # (m, 1, 4)
-    pos[later] = pos[later, :1] + rotate(R, pos[c] - pos[c, :1])  # p_a(k) = p_0(k) + R_k (p_a(c) - p_0(c))
-    quat[later] = quat_multiply(R, quat[c])  # q_a(k) = R_k q_a(c)
+    pos[later], quat[later] = _rigid_carry(c, pos, quat)
     m = later.size
     pos[later] += rng.normal(0.0, 1.0, (m, n_arms, 3)) * config.carry_pos_noise
     quat[later] = quat_multiply(quat_exp(rng.normal(0.0, 1.0, (m, n_arms, 3)) * config.carry_rot_noise),

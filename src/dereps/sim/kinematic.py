@@ -81,7 +81,9 @@ from dereps.sim.backend import validate_command
 from dereps.sim.rollout import PoseCommand, Rollout
 from dereps.sim.scene import Scene
 
-__all__ = ["KinematicBackend", "track_interval", "joint_limit_arrays", "fit_rigid_grasp", "GRIP_SCALE"]
+__all__ = [
+    "KinematicBackend", "track_interval", "joint_limit_arrays", "held_pose", "fit_rigid_grasp", "GRIP_SCALE",
+]
 
 GRIP_SCALE = 0.02
 """Distance of a grip's three orientation points from its grasp point, m (finger-pad scale)."""
@@ -369,19 +371,7 @@ class KinematicBackend:
                 R = ee_R[rows, gs:]  # (k, G', A, 3, 3)
                 p_imp = ee_pos[rows, gs:] + np.einsum("kgaij,kaj->kgai", R, rel_p[rows])
                 q_imp = quat_multiply(ee_quat[rows, gs:], rel_q[rows][:, None])  # (k, G', A, 4)
-                w = att / att.sum(axis=1, keepdims=True)  # (k, A) equal weights of grippers
-                p_mean = np.einsum("kgai,ka->kgi", p_imp, w)
-                first = np.argmax(att, axis=1)  # first gripping arm
-                q_ref = np.take_along_axis(q_imp, first[:, None, None, None], axis=2)
-                # one gripping arm: its implied pose (the mean of one)
-                q_mean = quat_normalize(np.einsum("kgai,ka->kgi", quat_align(q_imp, q_ref), w))
-                pose_p, pose_q = p_mean.copy(), q_mean
-                multi = att.sum(axis=1) >= 2
-                if multi.any():  # several: the rigid fit to all grips
-                    pf, qf = fit_rigid_grasp(p_imp[multi], q_imp[multi], rel_p[rows][multi],
-                                             rel_q[rows][multi], att[multi])
-                    pose_p[multi] = pf
-                    pose_q[multi] = quat_align(qf, q_ref[multi][:, :, 0])
+                pose_p, pose_q = held_pose(p_imp, q_imp, rel_p[rows], rel_q[rows], att)
                 P[rows, gs:] = pose_p
                 Q[rows, gs:] = pose_q
                 spread = np.linalg.norm(p_imp - pose_p[:, :, None], axis=-1)  # (k, G', A)
@@ -392,6 +382,29 @@ class KinematicBackend:
             obj_quat[:, :, o] = Q
         info = {"grasped": grasped, "grasp_distance_m": distance, "grasp_strain_m": strain}
         return obj_pos, obj_quat, info
+
+
+def held_pose(
+    p_imp: NDArray, q_imp: NDArray, rel_p: NDArray, rel_q: NDArray, gripping: NDArray
+) -> tuple[NDArray, NDArray]:
+    """Pose of a gripped object: the implied pose of its one grip, or the rigid fit to several.
+
+    Shapes as in :func:`fit_rigid_grasp`; rows without a grip get garbage.
+    Used by :class:`KinematicBackend` and the step-based
+    :class:`~dereps.tasks.stepper.TaskStepper`, so both hold objects alike.
+    """
+    w = gripping / np.maximum(gripping.sum(axis=1, keepdims=True), 1)  # (k, A) equal weights
+    first = np.argmax(gripping, axis=1)  # first gripping arm
+    q_ref = np.take_along_axis(q_imp, first[:, None, None, None], axis=2)  # (k, G, 1, 4)
+    # one grip: its implied pose (the mean of one, normalised)
+    pos = np.einsum("kgai,ka->kgi", p_imp, w)
+    quat = quat_normalize(np.einsum("kgai,ka->kgi", quat_align(q_imp, q_ref), w))
+    multi = gripping.sum(axis=1) >= 2
+    if multi.any():  # several: the rigid fit to all grips
+        pf, qf = fit_rigid_grasp(p_imp[multi], q_imp[multi], rel_p[multi], rel_q[multi], gripping[multi])
+        pos[multi] = pf
+        quat[multi] = quat_align(qf, q_ref[multi][:, :, 0])
+    return pos, quat
 
 
 def fit_rigid_grasp(
@@ -435,9 +448,8 @@ def fit_rigid_grasp(
     H = np.einsum("kap,kapi,kgapj->kgij", w, Yc, Zc)  # (k, G, 3, 3)
     U, _, Vt = np.linalg.svd(H)  # H = U S V^T; the rotation is R = V diag(1, 1, det) U^T
     V, Ut = np.swapaxes(Vt, -1, -2), np.swapaxes(U, -1, -2)
-    d = np.sign(np.linalg.det(V @ Ut))
     V = V.copy()
-    V[..., :, 2] *= np.where(d == 0, 1.0, d)[..., None]  # a proper rotation, never a reflection
+    V[..., :, 2] *= np.sign(np.linalg.det(V @ Ut))[..., None]  # a proper rotation, never a reflection
     R = V @ Ut
     pos = z_bar - np.einsum("kgij,kj->kgi", R, y_bar)
     return pos, matrix_to_quat(R)

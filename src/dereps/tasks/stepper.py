@@ -111,7 +111,7 @@ from dereps.rotations import (
 )
 from dereps.sim.kinematic import (
     KinematicBackend,
-    fit_rigid_grasp,
+    held_pose,
     joint_limit_arrays,
     track_interval,
 )
@@ -656,22 +656,11 @@ class TaskStepper:
         return p_imp, q_imp
 
     def _held_pose(self, o: int, ee_pos: NDArray, ee_quat: NDArray, ee_R: NDArray) -> tuple[NDArray, NDArray]:
-        """Mean implied pose of object ``o`` over its gripping arms (garbage where none grips)."""
-        att = self._attached[:, o]  # (n, A)
-        cnt = np.maximum(att.sum(axis=1, keepdims=True), 1)
-        w = att / cnt
+        """Pose of object ``o`` from its gripping arms (garbage where none grips)."""
         p_imp, q_imp = self._implied(o, ee_pos, ee_quat, ee_R)
-        p_mean = np.einsum("nai,na->ni", p_imp, w)
-        first = np.argmax(att, axis=1)
-        q_ref = np.take_along_axis(q_imp, first[:, None, None], axis=1)
-        q_mean = quat_normalize(np.einsum("nai,na->ni", quat_align(q_imp, q_ref), w))
-        multi = att.sum(axis=1) >= 2
-        if multi.any():  # several grips: the rigid fit, as in KinematicBackend
-            pf, qf = fit_rigid_grasp(p_imp[multi][:, None], q_imp[multi][:, None], self._rel_p[multi, o],
-                                     self._rel_q[multi, o], att[multi])
-            p_mean[multi] = pf[:, 0]
-            q_mean[multi] = quat_align(qf[:, 0], q_ref[multi][:, 0])
-        return p_mean, q_mean
+        p, q = held_pose(p_imp[:, None], q_imp[:, None], self._rel_p[:, o], self._rel_q[:, o],
+                         self._attached[:, o])
+        return p[:, 0], q[:, 0]
 
     def _update_strain(self, o: int, ee_pos: NDArray, ee_quat: NDArray, ee_R: NDArray) -> None:
         att = self._attached[:, o]
