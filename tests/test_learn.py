@@ -163,6 +163,15 @@ def test_bad_config_raises_one_line_error(kw, exc, match) -> None:
     assert isinstance(info.value, DerepsError) and "\n" not in str(info.value)
 
 
+def test_config_json_round_trip_ignores_unknown_keys_and_validates() -> None:
+    c = cfg(kl_bound=1.0, expand=False, seed=7, threads=2, n_demos=5)
+    data = json.loads(json.dumps(c.to_json()))
+    assert LearnConfig.from_json(data) == c
+    assert LearnConfig.from_json({**data, "from_a_later_version": 1}) == c
+    with pytest.raises(ConfigError, match=r"must be in \(0, log K\)"):
+        LearnConfig.from_json({**data, "kl_bound": -1.0})
+
+
 def test_unknown_method_lists_valid_ones() -> None:
     with pytest.raises(UnknownNameError) as info:
         config_for_method("dreps", backend="kinematic")

@@ -27,8 +27,8 @@ import signal
 import sys
 import threading
 import time as _time
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -267,6 +267,16 @@ class LearnConfig:
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> LearnConfig:
+        """The config :meth:`to_json` wrote (a run's ``summary.json`` or checkpoint meta).
+
+        Keys that are not fields (written by another version) are ignored;
+        the values are validated as in the constructor.
+        """
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in names})
 
 
 def config_for_method(method: str, **overrides: Any) -> LearnConfig:

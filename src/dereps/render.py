@@ -38,8 +38,7 @@ def render_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int =
             mean = np.array(z["mean"])
     except (OSError, ValueError, KeyError) as exc:
         raise CheckpointError(f"{run} is not a finished run directory ({exc})") from None
-    fields = {f.name for f in dataclasses.fields(LearnConfig)}
-    cfg = LearnConfig(**{k: v for k, v in summary.get("config", {}).items() if k in fields})
+    cfg = LearnConfig.from_json(summary.get("config", {}))
     cfg = dataclasses.replace(cfg, backend="mujoco")
     demos = load_demonstrations(run / "demos.npz")
     skill, _, _, _ = build_skill(cfg, demos)
