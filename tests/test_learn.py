@@ -149,7 +149,7 @@ BAD_CONFIGS = [
     (dict(seed=-1), ConfigError, r"seed must be >= 0"),
     (dict(n_demos=1), ConfigError, r"n_demos must be >= 2"),
     (dict(backend="bullet"), UnknownNameError, r"unknown backend 'bullet'; valid backends are: kinematic, mujoco"),
-    (dict(optimizer="sgd"), UnknownNameError, r"valid optimizers are: cmaes, prompt, reps"),
+    (dict(optimizer="sgd"), UnknownNameError, r"valid optimizers are: cmaes, condition, prompt, reps"),
     (dict(optimizer="cmaes"), ConfigError, r"turn them off for optimizer 'cmaes'"),
     (dict(rollouts=True), ConfigError, r"rollouts must be an integer, got True"),
     (dict(task=""), ConfigError, r"task must be a task name or a TOML path"),

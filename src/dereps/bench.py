@@ -37,6 +37,7 @@ import os
 import re
 import signal
 import time as _time
+import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -45,12 +46,12 @@ from typing import Any
 import numpy as np
 
 from dereps.checkpoint import atomic_write_text
-from dereps.errors import BackendError, ConfigError, UnknownNameError
-from dereps.learn import METHODS, LearnConfig, build_skill, config_for_method, learn, shape_metrics
+from dereps.errors import BackendError, ConfigError, DerepsWarning, UnknownNameError
+from dereps.learn import METHODS, LearnConfig, config_for_method, learn
 
 __all__ = ["BENCH_METHODS", "BenchConfig", "run_one", "run_bench", "summarise", "aggregate"]
 
-BENCH_METHODS = (*METHODS, "dapg", "promp-condition")
+BENCH_METHODS = (*(m for m in METHODS if m != "promp-condition"), "dapg", "promp-condition")
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,11 @@ class BenchConfig:
     ray : str or None
         Ray address (``"auto"``, ``"local"`` for a new local cluster, or
         ``"ray://..."``); None runs on local processes.
+    demos : str or None
+        Demonstrations for every method and run (``.npz``, ``.h5`` or a CSV
+        directory, readable by every worker at this path); None: the task's
+        synthetic demonstrator (seeded per run).  The benchmark records the
+        path and the digest of the arrays (:func:`dereps.learn.demos_digest`).
     """
 
     task: str = "assembly"
@@ -84,6 +90,7 @@ class BenchConfig:
     kl_bound: float = 0.5
     workers: int | None = None
     ray: str | None = None
+    demos: str | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.methods, str) or not all(isinstance(m, str) for m in self.methods):
@@ -126,6 +133,23 @@ class BenchConfig:
         check_thresholds(task)
         check_timing(task)
         check_reachable(task, task.rig.build())
+        if self.demos is not None:
+            if not isinstance(self.demos, str) or not self.demos:
+                raise ConfigError(f"demos must be a path, got {self.demos!r}")
+            self.demos_sha256()  # readable and valid, before any run starts
+        else:
+            from dereps.skill import require_demonstrator
+
+            require_demonstrator(task)
+
+    def demos_sha256(self) -> str | None:
+        """Digest of the demonstrations' arrays (None: synthetic demonstrations)."""
+        if self.demos is None:
+            return None
+        from dereps.demos.io import load_demonstrations
+        from dereps.learn import demos_digest
+
+        return demos_digest(load_demonstrations(self.demos))
 
     def specs(self) -> list[dict[str, Any]]:
         """One plain-dict run spec per (method, seed)."""
@@ -133,6 +157,7 @@ class BenchConfig:
 
         base = {k: v for k, v in asdict(self).items() if k not in ("methods", "seeds", "workers", "ray")}
         base["task_sha256"] = task_digest(self.task)  # an edited task file is another benchmark
+        base["demos_sha256"] = self.demos_sha256()  # so are other demonstrations
         return [dict(base, method=m, seed=s) for m in self.methods for s in range(self.seeds)]
 
 
@@ -150,13 +175,14 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
     _injected_fault(method, int(spec["seed"]))
     common = dict(task=spec["task"], backend=spec["backend"], seed=int(spec["seed"]),
                   max_updates=int(spec["max_updates"]), rollouts=int(spec["rollouts"]),
-                  kl_bound=float(spec["kl_bound"]), threads=int(spec.get("threads") or 1))
-    if method == "promp-condition":
-        rec = _run_condition(common)
-    elif method == "dapg":
+                  kl_bound=float(spec["kl_bound"]), threads=int(spec.get("threads") or 1),
+                  demos=spec.get("demos"))
+    if method == "dapg":
         rec = _run_dapg(common)
     else:
-        res = learn(config_for_method(method, **common), None, figures=False)
+        with warnings.catch_warnings():  # kept in the record (warnings), not printed per worker
+            warnings.simplefilter("ignore", DerepsWarning)
+            res = learn(config_for_method(method, **common), None, figures=False)
         rec = res.to_json()
         rec["history"] = {"header": list(res.history_header), "rows": [list(r) for r in res.history]}
         rec["trajectory"] = np.asarray(res.trajectory).tolist()
@@ -229,27 +255,6 @@ def _jsonable(x: Any) -> Any:
     raise TypeError(type(x).__name__)
 
 
-def _run_condition(common: dict[str, Any]) -> dict[str, Any]:
-    from dereps.skill import condition_on_task
-
-    cfg = LearnConfig(**common)
-    skill, promp, _, _ = build_skill(cfg)
-    cond = condition_on_task(promp, skill.task)
-    ev, _ = skill.evaluate(cond.mean[None])
-    ok = bool(ev.success[0])
-    row = {"update": 0, "rollouts": 1, "mean_reward": float(ev.rewards[0]), "success": float(ok),
-           **ev.sample(0)}
-    return {
-        "task": skill.task.name, "backend": cfg.backend, "seed": cfg.seed, "updates": 0,
-        "rollouts": 1, "success": ok, "updates_to_threshold": 0 if ok else None,
-        "metrics": ev.sample(0), "reward": float(ev.rewards[0]), "max_kl": 0.0,
-        "shape": shape_metrics(promp, skill, cond.mean),
-        "history": {"header": list(row), "rows": [list(row.values())]},
-        "trajectory": skill.command(cond.mean[None]).pos[0].tolist(),
-        "initial_trajectory": skill.command(promp.mean[None]).pos[0].tolist(),
-    }
-
-
 def _run_dapg(common: dict[str, Any]) -> dict[str, Any]:
     """DAPG (:mod:`dereps.search.dapg`, released-code defaults) on the step-based task.
 
@@ -264,8 +269,13 @@ def _run_dapg(common: dict[str, Any]) -> dict[str, Any]:
     if common["backend"] != "kinematic":
         raise ConfigError("dapg runs on the step-based kinematic task only; use --backend kinematic")
     task = load_task(common["task"])
+    demos = None
+    if common.get("demos"):
+        from dereps.demos.io import load_demonstrations
+
+        demos = load_demonstrations(common["demos"])
     res = run_dapg(task, seed=common["seed"], n_updates=common["max_updates"],
-                   n_episodes=common["rollouts"], stop_at_threshold=True)
+                   n_episodes=common["rollouts"], stop_at_threshold=True, demos=demos)
     return res.to_record(task)
 
 
@@ -450,13 +460,15 @@ def _load_record(path: Path, spec: dict[str, Any]) -> dict[str, Any] | None:
     return rec
 
 
-def run_bench(config: BenchConfig, out: str | Path, *, progress: bool = False,
+def run_bench(config: BenchConfig, out: str | Path, *, progress: bool | str = False,
               command: str | None = None, figures: bool = True) -> dict[str, Any]:
     """Run (or complete) a benchmark in ``out`` and write its results and figures.
 
     Finished runs already in ``out/runs`` (same spec) are not run again; a
     run recorded as failed is. Each run that raises is retried once; a run
-    that fails twice is kept with an ``"error"`` entry.
+    that fails twice is kept with an ``"error"`` entry.  ``progress``: True
+    shows a progress bar (a terminal), ``"plain"`` one line per finished run
+    on stderr (a log).
 
     Returns
     -------
@@ -482,7 +494,12 @@ def run_bench(config: BenchConfig, out: str | Path, *, progress: bool = False,
             ex = _executor(config)  # a Ray cluster that cannot be reached: nothing written yet
             pending: dict[Any, _Attempt] = {}
             isolation: list[_Attempt] = []  # runs caught in a pool another run broke
-            bar = _bar(len(specs), len(records)) if progress else None
+            bar = _bar(len(specs), len(records)) if progress is True else None
+            plain = None
+            if progress == "plain":
+                from dereps.progress import PlainBenchProgress
+
+                plain = PlainBenchProgress(len(specs), len(records))
 
             def launch(a: _Attempt) -> None:
                 pending[ex.submit(a.spec, isolated=a.isolated)] = a
@@ -516,6 +533,8 @@ def run_bench(config: BenchConfig, out: str | Path, *, progress: bool = False,
                         records[key] = rec
                         if bar is not None:
                             bar[0].update(bar[1], advance=1)
+                        if plain is not None:
+                            plain.finished(rec)
                 aborted = False
             finally:
                 ex.shutdown(abort=aborted)
@@ -611,9 +630,13 @@ def aggregate(config: BenchConfig, records: dict[tuple[str, int], dict[str, Any]
     for m in config.methods:
         recs = [records[(m, s)] for s in range(config.seeds) if (m, s) in records]
         methods[m] = summarise(recs, config.max_updates)
-    return {"task": config.task, "backend": config.backend, "max_updates": config.max_updates,
+    from dereps.tasks.spec import load_task
+
+    demos = None if config.demos is None else {"path": config.demos, "sha256": config.demos_sha256()}
+    return {"task": load_task(config.task).name, "task_file": config.task,
+            "backend": config.backend, "max_updates": config.max_updates,
             "rollouts": config.rollouts, "seeds": config.seeds, "kl_bound": config.kl_bound,
-            "methods": methods}
+            "demos": demos, "methods": methods}
 
 
 def results_markdown(results: dict[str, Any]) -> str:
@@ -626,6 +649,9 @@ def results_markdown(results: dict[str, Any]) -> str:
         "| final metrics (median) | shape distance (m) | wall (s, median) |",
         "|---|---|---|---|---|---|---|",
     ]
+    demos = results.get("demos")
+    lines[1:1] = ["", f"Demonstrations: `{demos['path']}` (sha256 {demos['sha256'][:12]}...)"
+                  if demos else "Demonstrations: synthetic (the task's [demonstrator], seeded per run)"]
     for name, m in results["methods"].items():
         u = m["updates_to_threshold"]
         fm = ", ".join(f"{k} {'-' if v is None else f'{v:.2e}'}"

@@ -15,6 +15,7 @@ import contextlib
 import shlex
 import signal
 import sys
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
@@ -22,7 +23,7 @@ from typing import Annotated, Any, NoReturn
 import typer
 
 from dereps import __version__
-from dereps.errors import DerepsError
+from dereps.errors import DerepsError, DerepsWarning
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Demonstration-enhanced REPS: teach several robot arms a collaborative skill.")
@@ -44,6 +45,19 @@ def main(
 ) -> None:
     """dereps: ProMP from demonstrations + REPS with three search mechanisms."""
     _state["debug"] = debug
+    warnings.showwarning = _show_warning
+
+
+_default_showwarning = warnings.showwarning
+
+
+def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                  file: Any = None, line: str | None = None) -> None:
+    """A :class:`~dereps.errors.DerepsWarning` as one line ``warning: ...`` on stderr."""
+    if issubclass(category, DerepsWarning):
+        typer.secho(f"warning: {' '.join(str(message).split())}", err=True, fg="yellow")
+    else:
+        _default_showwarning(message, category, filename, lineno, file, line)
 
 
 def _fail(exc: BaseException) -> NoReturn:
@@ -87,6 +101,13 @@ def _resume_command() -> str:
     return shlex.join(["dereps", *args])
 
 
+def _progress_mode(quiet: bool) -> bool | str:
+    """Progress of learn/bench: a bar on a terminal, plain lines on stderr otherwise, none if quiet."""
+    if quiet:
+        return False
+    return True if sys.stderr.isatty() else "plain"
+
+
 def _checkpointed_update(out: Path) -> int | None:
     from dereps.checkpoint import load_checkpoint
 
@@ -108,7 +129,9 @@ def learn(
     backend: Annotated[str, typer.Option(help="mujoco or kinematic.")] = "mujoco",
     method: Annotated[str | None, typer.Option(
         help="dereps, reps, reps+revisit, reps+expand, reps+buffer, dereps-nolfd, reps-nolfd, "
-             "cmaes or prompt; explicit --revisit/--expand/--buffer/--lfd flags override it.")] = None,
+             "cmaes, prompt or promp-condition (LfD only: the demonstrations' ProMP conditioned "
+             "on the targets, no updates); explicit --revisit/--expand/--buffer/--lfd flags "
+             "override it.")] = None,
     seed: Annotated[int, typer.Option(help="Seeds every random draw.")] = 0,
     max_updates: Annotated[int, typer.Option(help="Most policy updates (>= 1).")] = 300,
     rollouts: Annotated[int, typer.Option(help="Rollouts K per update (>= 2).")] = 100,
@@ -127,6 +150,7 @@ def learn(
     resume: Annotated[bool, typer.Option(help="Continue the run in --out.")] = False,
     force: Annotated[bool, typer.Option(help="Overwrite a previous run in --out.")] = False,
     figures: Annotated[bool, typer.Option(help="Write figures and renders.")] = True,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress (a bar on a terminal, else one line per update on stderr).")] = False,
 ) -> None:
     """Learn a skill from demonstrations and improve it by REPS."""
     from dereps.learn import METHODS, LearnConfig
@@ -152,7 +176,8 @@ def learn(
                 stop_at_threshold=stop_at_threshold, revisit_mode=revisit_mode,
                 buffer_decay=buffer_decay, threads=threads, **{**base, **flags},
             )
-            res = run(cfg, out, resume=resume, force=force, progress=sys.stderr.isatty(), figures=figures)
+            res = run(cfg, out, resume=resume, force=force, progress=_progress_mode(quiet),
+                      figures=figures)
         except KeyboardInterrupt as exc:
             code = 128 + (signal.SIGTERM if isinstance(exc, _Terminated) else signal.SIGINT)
             done = _checkpointed_update(out)
@@ -228,6 +253,29 @@ def render(
 
 
 @app.command()
+def export(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory written by `dereps learn`.")],
+    out: Annotated[Path, typer.Option(help="Output directory.")] = Path("export"),
+    rate: Annotated[float, typer.Option(help="Samples per second, Hz (Franka: 1000).")] = 1000.0,
+    samples: Annotated[int, typer.Option(help="Also export this many draws of the final search distribution.")] = 0,
+    seed: Annotated[int, typer.Option(help="Seed of the draws.")] = 0,
+    force: Annotated[bool, typer.Option(help="Export despite joint limit violations; overwrite files in --out.")] = False,
+) -> None:
+    """Export the learned skill as joint trajectories (CSV, ROS 2 JointTrajectory JSON, TCP poses)."""
+    from dereps.export import export_run
+
+    try:
+        res = export_run(run_dir, out, rate=rate, samples=samples, seed=seed, force=force)
+    except (DerepsError, OSError) as exc:
+        _fail(exc)
+    for v in res.violations:
+        typer.secho(f"warning: exported despite: {v}", err=True, fg="yellow")
+    typer.echo(f"wrote {len(res.names)} trajector{'y' if len(res.names) == 1 else 'ies'} of "
+               f"{res.n_points} points to {out}/ ({', '.join(res.names)}; .csv, .json, _tcp.csv, "
+               "export.json)")
+
+
+@app.command()
 def bench(
     task: Annotated[str, typer.Option(help="Built-in task or TOML file.")] = "assembly",
     method: Annotated[list[str] | None, typer.Option(help="Method (repeatable); default: all.")] = None,
@@ -240,6 +288,8 @@ def bench(
     ray: Annotated[str | None, typer.Option(help="Ray address: auto, local, or ray://host:port.")] = None,
     out: Annotated[Path, typer.Option(help="Benchmark directory.")] = Path("runs/bench"),
     figures: Annotated[bool, typer.Option(help="Write the figures.")] = True,
+    demos: Annotated[Path | None, typer.Option(help="Demonstrations for every run (.npz, .h5, CSV dir); default: synthetic.")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress (a bar on a terminal, else one line per run on stderr).")] = False,
 ) -> None:
     """Run the paper's experiments: methods x seeds, statistics and figures."""
     from dereps.bench import BENCH_METHODS, BenchConfig, run_bench
@@ -249,8 +299,9 @@ def bench(
         try:
             cfg = BenchConfig(task=task, methods=tuple(method or BENCH_METHODS), seeds=seeds,
                               backend=backend, max_updates=max_updates, rollouts=rollouts,
-                              kl_bound=kl_bound, workers=workers, ray=ray)
-            res = run_bench(cfg, out, progress=sys.stderr.isatty(), command=cmd, figures=figures)
+                              kl_bound=kl_bound, workers=workers, ray=ray,
+                              demos=str(demos) if demos else None)
+            res = run_bench(cfg, out, progress=_progress_mode(quiet), command=cmd, figures=figures)
         except KeyboardInterrupt as exc:
             typer.secho(f"interrupted; finished runs are kept in {out}/runs/. Run the same command "
                         "again to complete the benchmark.", err=True, fg="yellow")

@@ -21,6 +21,8 @@ __all__ = [
     "CheckpointError",
     "OutputDirError",
     "BackendError",
+    "JointLimitError",
+    "DerepsWarning",
 ]
 
 
@@ -95,3 +97,11 @@ class OutputDirError(DerepsError):
 
 class BackendError(DerepsError):
     """A simulation backend cannot be started or cannot execute the request."""
+
+
+class JointLimitError(DerepsError, ValueError):
+    """A joint trajectory leaves the robot's position, velocity or acceleration limits."""
+
+
+class DerepsWarning(UserWarning):
+    """Something a user should know that does not stop the run (e.g. a skill too fast for the robot)."""

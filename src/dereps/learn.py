@@ -27,6 +27,7 @@ import signal
 import sys
 import threading
 import time as _time
+import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -48,6 +49,7 @@ from dereps.errors import (
     CheckpointError,
     ConfigError,
     DemonstrationError,
+    DerepsWarning,
     NonFiniteRewardError,
     OutputDirError,
     TaskFileError,
@@ -70,6 +72,7 @@ __all__ = [
     "OUTPUT_FILES",
     "check_reachable",
     "check_timing",
+    "demos_digest",
 ]
 
 
@@ -85,8 +88,8 @@ class RewardEvaluationError(BackendError):
 OUTPUT_FILES = ("summary.json", "history.csv", "policy.npz", "trajectory.npz", "demos.npz",
                 "checkpoint.npz", "checkpoint.prev.npz")
 
-#: Optimisers of the weight vector.
-OPTIMIZERS = ("reps", "cmaes", "prompt")
+#: Optimisers of the weight vector (``"condition"``: none, learning from demonstration only).
+OPTIMIZERS = ("reps", "cmaes", "prompt", "condition")
 
 #: Methods by name: (optimizer, revisit, expand, buffer, lfd).
 METHODS: dict[str, tuple[str, bool, bool, bool, bool]] = {
@@ -99,6 +102,7 @@ METHODS: dict[str, tuple[str, bool, bool, bool, bool]] = {
     "reps-nolfd": ("reps", False, False, False, False),
     "cmaes": ("cmaes", False, False, False, True),
     "prompt": ("prompt", False, False, False, True),
+    "promp-condition": ("condition", False, False, False, True),
 }
 
 
@@ -114,7 +118,11 @@ class LearnConfig:
         ``"mujoco"`` or ``"kinematic"``.
     optimizer : str
         ``"reps"`` (the paper's method, with the mechanisms below),
-        ``"cmaes"`` or ``"prompt"`` (baselines; the mechanisms must be off).
+        ``"cmaes"`` or ``"prompt"`` (baselines; the mechanisms must be off),
+        or ``"condition"``: learning from demonstration only, the
+        demonstrations' ProMP conditioned on the task's targets
+        (:func:`dereps.skill.condition_on_task`), executed once and never
+        updated (``max_updates`` does not apply; ``lfd`` must be on).
     seed : int
         Seeds every random draw of the run (demonstrator and search).
     max_updates : int
@@ -214,6 +222,9 @@ class LearnConfig:
             raise ConfigError(
                 f"the search mechanisms belong to REPS; turn them off for optimizer {self.optimizer!r}"
             )
+        if self.optimizer == "condition" and not self.lfd:
+            raise ConfigError("optimizer 'condition' conditions the demonstrations' ProMP; "
+                              "it needs lfd on")
         if self.max_updates < 1:
             raise ConfigError(f"max_updates must be an integer >= 1, got {self.max_updates}")
         if self.rollouts < 2:
@@ -253,6 +264,7 @@ class LearnConfig:
             from dereps.search.prompt import PROMPT, PROMPTConfig
 
             return PROMPT(prior, PROMPTConfig(n_rollouts=self.rollouts))
+        # "condition" holds its distribution in a REPS that is never updated
         return REPS(prior, self.reps_config(reward_reference),
                     demo_weights=demo_weights if self.lfd else None)
 
@@ -312,6 +324,8 @@ class LearnResult:
         Wall time of the run, s (summed over resumed segments).
     max_kl : float
         Largest realised sample KL of any update (0 for optimisers without one).
+    warnings : tuple of str
+        What the run warned about (joints too fast for the robot, ...).
     shape : dict
         Shape preservation of the final mean (:func:`shape_metrics`).
     out_dir : str or None
@@ -336,6 +350,7 @@ class LearnResult:
     wall_s: float
     max_kl: float
     shape: dict[str, float] = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
     out_dir: str | None = field(default=None, compare=False)
     history_header: tuple[str, ...] = field(default=(), compare=False, repr=False)
     history: tuple[tuple[float, ...], ...] = field(default=(), compare=False, repr=False)
@@ -387,7 +402,10 @@ def build_skill(
     if demos is None:
         demos = load_demonstrations(config.demos) if config.demos else synthesize_demos(
             task, demo_rng, config.n_demos)
-    demos = tuple(demos)
+    from dereps.demos.timing import apply_timing
+
+    demos = apply_timing(tuple(demos), task.timing.timing, task.timing.idle_speed,
+                         task.timing.max_duration_ratio)
     if len(demos) < 2:
         raise DemonstrationError(f"at least 2 demonstrations are needed, got {len(demos)}")
     if demos[0].n_arms != rig.n_arms:
@@ -395,7 +413,11 @@ def build_skill(
             f"demonstrations have {demos[0].n_arms} arms, task {task.name!r} has {rig.n_arms}"
         )
     promp = ProMP.fit_poses(demos, basis=GaussianBasis(config.n_basis))
-    if config.lfd:
+    if config.optimizer == "condition":
+        from dereps.skill import condition_on_task
+
+        prior_promp = condition_on_task(promp, task)
+    elif config.lfd:
         prior_promp = promp
     else:
         p0, q0 = rig.initial_tcp()
@@ -422,17 +444,24 @@ def check_timing(task: TaskSpec) -> None:
 
 
 def check_reachable(task: TaskSpec, rig: Any) -> None:
-    """Refuse a task whose demonstrator key poses some arm cannot reach.
+    """Refuse a task asking for TCP positions or demonstrator key poses some arm cannot reach.
 
-    Each key pose of each arm is solved by IK on its own (from the arm's
-    initial posture); a pose the IK cannot meet within its tolerance is
-    reported with the arm, the key and the residual.
+    Every target, grasp point and grasp goal must be within the arm's reach
+    (:func:`dereps.tasks.reach.check_task_reach`).  Each key pose of each
+    arm of the demonstrator (if the task has one) is solved by IK on its own
+    (from the arm's initial posture); a pose the IK cannot meet within its
+    tolerance is reported with the arm, the key and the residual.
 
     Raises
     ------
     TaskFileError
-        Naming every unreachable (key, arm) pair.
+        Naming every unreachable point or (key, arm) pair.
     """
+    from dereps.tasks.reach import check_task_reach
+
+    check_task_reach(task, rig)
+    if task.demonstrator is None:
+        return
     keys = task.demonstrator.keys
     pos = np.array([k.pos for k in keys], dtype=float)[:, None]  # (keys, 1, A, 3)
     quat = np.array([k.quat for k in keys], dtype=float)[:, None]
@@ -555,7 +584,8 @@ def _interrupts_deferred() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
-def _demos_digest(demos: Sequence[Demonstration]) -> str:
+def demos_digest(demos: Sequence[Demonstration]) -> str:
+    """SHA-256 (hex) of demonstrations' arrays: the same for the same data in any file format."""
     h = hashlib.sha256()
     for d in demos:
         for a in (d.time, d.poses):
@@ -647,7 +677,7 @@ def learn(
     *,
     resume: bool = False,
     force: bool = False,
-    progress: bool | Callable[[int, dict[str, float]], None] = False,
+    progress: bool | str | Callable[[int, dict[str, float]], None] = False,
     demos: Sequence[Demonstration] | None = None,
     figures: bool = True,
 ) -> LearnResult:
@@ -670,8 +700,10 @@ def learn(
     force : bool
         Overwrite a previous run in ``out_dir`` (only dereps' own files are
         deleted, and only once the new run has been validated).
-    progress : bool or callable
-        True shows a rich progress bar; a callable gets ``(update, row)``.
+    progress : bool, "plain" or callable
+        True shows a rich progress bar (for a terminal); ``"plain"`` writes
+        one line per update to stderr (at most one every 2 s, for logs:
+        :class:`dereps.progress.PlainProgress`); a callable gets ``(update, row)``.
     demos : sequence of Demonstration, optional
         Demonstrations to use instead of ``config.demos``/the demonstrator.
     figures : bool
@@ -751,7 +783,7 @@ def _learn(
     *,
     resume: bool,
     force: bool,
-    progress: bool | Callable[[int, dict[str, float]], None],
+    progress: bool | str | Callable[[int, dict[str, float]], None],
     demos: Sequence[Demonstration] | None,
     figures: bool,
     t_start: float,
@@ -767,7 +799,12 @@ def _learn(
     # Validate everything (task, backend, demonstrations) before writing anything.
     skill, demo_promp, demos_used, prior = build_skill(config, demos)
     task = skill.task
-    digest = _demos_digest(demos_used)
+    from dereps.export import speed_warnings
+
+    notes = tuple(speed_warnings(skill, demo_promp))
+    for note in notes:
+        warnings.warn(note, DerepsWarning, stacklevel=3)
+    digest = demos_digest(demos_used)
     if state is not None and meta.get("demos_sha256", digest) != digest:
         raise CheckpointError(
             "the demonstrations differ from those the checkpoint was written with; "
@@ -861,13 +898,23 @@ def _learn(
     if state is None:
         save()
 
-    bar = _Progress(config, task) if progress is True else None
+    bar: Any = None
+    if progress is True:
+        bar = _Progress(config, task)
+    elif progress == "plain":
+        from dereps.progress import PlainProgress
+
+        bar = PlainProgress(f"{task.name} {config.method} {config.backend}",
+                            0 if config.optimizer == "condition" else config.max_updates,
+                            tuple(task.thresholds))
     callback = progress if callable(progress) else None
     try:
         if bar is not None:
             bar.start(search.updates, rows[-1], header)
         done = first_success is not None and config.stop_at_threshold
-        while search.updates < config.max_updates and not done:
+        # learning from demonstration only: the conditioned ProMP is never updated
+        limit = 0 if config.optimizer == "condition" else config.max_updates
+        while search.updates < limit and not done:
             update = search.updates + 1
             W = search.ask(search_rng)
             ev = evaluate(W, update, mean=False)  # raises before the update is applied
@@ -901,7 +948,7 @@ def _learn(
         updates_to_threshold=first_success, metrics=last_eval.sample(0),
         reward=float(last_eval.rewards[0]), wall_s=wall_before + _time.perf_counter() - t_start,
         max_kl=max_kl, shape=shape_metrics(demo_promp, skill, search.mean),
-        out_dir=str(out) if out is not None else None, history_header=tuple(header),
+        warnings=notes, out_dir=str(out) if out is not None else None, history_header=tuple(header),
         history=tuple(tuple(r) for r in rows), trajectory=skill.command(search.mean[None]).pos[0],
         initial_trajectory=skill.command(prior.mean[None]).pos[0],
     )

@@ -72,8 +72,13 @@ def trajectory_figure(path: Path, time: np.ndarray, demos: Sequence[Any], initia
     """End-effector positions over time: demonstrations (grey), LfD mean (blue), learned (red).
 
     ``initial`` and ``learned`` are ``(G, A, 3)`` positions on ``time`` (s);
-    target points are red stars, as in the paper's Fig. 9.
+    target points are red stars, as in the paper's Fig. 9.  Each
+    demonstration is drawn on the task's time axis as the ProMP sees it
+    (:func:`dereps.demos.timing.task_time`: stretched from its first to its
+    last sample onto ``time[-1]``), so it lines up with the LfD mean.
     """
+    from dereps.demos.timing import task_time
+
     plt = _plt()
     A = learned.shape[1]
     fig, axes = plt.subplots(3, A, figsize=(4 * A, 6), sharex=True, squeeze=False)
@@ -81,7 +86,7 @@ def trajectory_figure(path: Path, time: np.ndarray, demos: Sequence[Any], initia
         for c, name in enumerate("xyz"):
             ax = axes[c, a]
             for d in demos:
-                ax.plot(d.time - d.time[0], d.poses[:, a, c], color="0.75", lw=0.5)
+                ax.plot(task_time(d, time[-1]), d.poses[:, a, c], color="0.75", lw=0.5)
             ax.plot(time, initial[:, a, c], color="C0", lw=1.5, label=labels[0])
             ax.plot(time, learned[:, a, c], color="C3", lw=1.5, label=labels[1])
             for p in targets:

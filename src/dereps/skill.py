@@ -18,14 +18,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dereps.demos.demonstration import Demonstration
-from dereps.errors import InvalidInputError
+from dereps.errors import InvalidInputError, TaskFileError
 from dereps.layout import dofs_to_poses, pose_layout
 from dereps.promp import GaussianBasis, ProMP, ViaPoint
 from dereps.sim.rollout import PoseCommand, Rollout
 from dereps.tasks.reward import Evaluation, evaluate
-from dereps.tasks.spec import TaskSpec
+from dereps.tasks.spec import DemonstratorSpec, TaskSpec
 
-__all__ = ["Skill", "synthesize_demos", "condition_on_task", "broad_prior"]
+__all__ = ["Skill", "synthesize_demos", "require_demonstrator", "condition_on_task", "broad_prior"]
 
 
 @dataclass(frozen=True)
@@ -68,13 +68,31 @@ class Skill:
         return evaluate(self.task, ro), ro
 
 
+def require_demonstrator(task: TaskSpec) -> DemonstratorSpec:
+    """The task's ``[demonstrator]``, or a :class:`TaskFileError` saying what to give instead."""
+    if task.demonstrator is None:
+        raise TaskFileError(
+            f"task {task.name!r} has no [demonstrator] table, which synthetic demonstrations "
+            "need: pass your demonstrations (--demos FILE, .npz, .h5 or a CSV directory) or "
+            "add a [demonstrator] table to the task file"
+        )
+    return task.demonstrator
+
+
 def synthesize_demos(
     task: TaskSpec, rng: np.random.Generator, n_demos: int | None = None
 ) -> tuple[Demonstration, ...]:
-    """The task's synthetic demonstrations (its ``[demonstrator]`` table)."""
+    """The task's synthetic demonstrations (its ``[demonstrator]`` table).
+
+    Raises
+    ------
+    TaskFileError
+        The task has no ``[demonstrator]`` table (it is needed only for
+        synthetic demonstrations: give recorded ones instead, ``--demos``).
+    """
     from dereps.demos.demonstrator import DemonstratorConfig, KeyPose, demonstrate
 
-    d = task.demonstrator
+    d = require_demonstrator(task)
     keys = [KeyPose(time=k.time, pos=k.pos, quat=k.quat, hold=k.hold) for k in d.keys]
     cfg = DemonstratorConfig(
         n_demos=n_demos or d.n_demos,

@@ -34,6 +34,8 @@ __all__ = [
     "AttitudeSpec",
     "KeySpec",
     "DemonstratorSpec",
+    "DemoTimingSpec",
+    "TIMINGS",
     "load_task",
     "task_digest",
     "parse_task",
@@ -43,6 +45,8 @@ __all__ = [
 
 KINDS = ("assembly", "grasp")
 RIG_LAYOUTS = ("dual_panda", "space")
+#: How a recorded demonstration's time maps onto the task's duration (``[demonstrations] timing``).
+TIMINGS = ("stretch", "trim")
 
 
 # ----------------------------------------------------------------- helpers
@@ -268,6 +272,34 @@ class DemonstratorSpec:
 
 
 @dataclass(frozen=True)
+class DemoTimingSpec:
+    """How recorded demonstrations are put on the task's time axis (``[demonstrations]``).
+
+    Every demonstration is mapped onto the task's duration from its first to
+    its last sample (the ProMP's phase ``z = (t - t_0) / (t_end - t_0)``), so
+    idle time at either end of a recording shifts every instant of the
+    skill (t1 and t2 arrive late or early).
+
+    Attributes
+    ----------
+    timing : {"stretch", "trim"}
+        ``"stretch"``: use each recording from its first to its last sample.
+        ``"trim"``: first cut the idle ends, the samples before the first and
+        after the last moment any arm's TCP moves faster than ``idle_speed``.
+    idle_speed : float
+        TCP speed below which an arm counts as idle, m/s (``"trim"`` only).
+    max_duration_ratio : float
+        Refuse demonstrations whose longest (after trimming) lasts more than
+        this factor times the shortest: stretched onto one duration, their
+        key instants could not line up.
+    """
+
+    timing: str = "stretch"
+    idle_speed: float = 0.01
+    max_duration_ratio: float = 2.0
+
+
+@dataclass(frozen=True)
 class TaskSpec:
     """A whole task.
 
@@ -297,7 +329,11 @@ class TaskSpec:
         Weight of the base attitude disturbance penalty (reaction-aware skill,
         free-floating rigs), 1/rad^2; 0 disables it.  Set by
         ``[reward] base_attitude_weight`` (or the older ``[task] base_penalty``).
-    demonstrator : DemonstratorSpec
+    demonstrator : DemonstratorSpec or None
+        The synthetic demonstrator (``[demonstrator]``); None when the task
+        file has none (then demonstrations must be given, ``--demos``).
+    timing : DemoTimingSpec
+        How demonstrations are put on the task's time axis (``[demonstrations]``).
     """
 
     name: str
@@ -312,7 +348,8 @@ class TaskSpec:
     attitude: AttitudeSpec | None
     thresholds: Mapping[str, float]
     base_penalty: float
-    demonstrator: DemonstratorSpec
+    demonstrator: DemonstratorSpec | None
+    timing: DemoTimingSpec = DemoTimingSpec()
 
     @property
     def n_arms(self) -> int:
@@ -436,6 +473,63 @@ def _parse_rig(rr: _Reader) -> RigSpec:
     return rig
 
 
+
+def _parse_demonstrator(root: _Reader, A: int, duration: float) -> DemonstratorSpec:
+    """``[demonstrator]``: key poses and variability of the synthetic demonstrator."""
+    d = root.table("demonstrator")
+    keys = []
+    for kk in d.tables("keys"):
+        keys.append(
+            KeySpec(
+                time=kk.number("time", lo=0.0, hi=duration),
+                pos=kk.vector("pos", shape=(A, 3)),
+                quat=kk.vector("quat", shape=(A, 4), unit=True),
+                hold=kk.number("hold", default=0.0, lo=0.0),
+            )
+        )
+        kk.done()
+    if len(keys) < 2:
+        raise TaskFileError("demonstrator.keys: at least 2 key poses are required")
+    times = [k.time for k in keys]
+    if any(b <= a for a, b in zip(times, times[1:], strict=False)):
+        raise TaskFileError(f"demonstrator.keys: times must be strictly increasing, got {times}")
+    dem = DemonstratorSpec(
+        keys=tuple(keys),
+        n_demos=d.number("n_demos", default=30, lo=2, hi=10000, integer=True),
+        dt=d.number("dt", default=0.02, lo=0.0, lo_open=True, hi=1.0),
+        timing_jitter=d.number("timing_jitter", default=0.07, lo=0.0, hi=0.5),
+        key_pos_noise=d.number("key_pos_noise", default=0.006, lo=0.0, hi=0.5),
+        key_rot_noise=d.number("key_rot_noise", default=0.01, lo=0.0, hi=1.0),
+        bias_pos=d.number("bias_pos", default=0.012, lo=0.0, hi=0.5),
+        bias_rot=d.number("bias_rot", default=0.01, lo=0.0, hi=1.0),
+        path_noise=d.number("path_noise", default=0.002, lo=0.0, hi=0.5),
+        carry_from=d.number("carry_from", default=None, lo=0.0, hi=duration),
+        carry_pos_noise=d.number("carry_pos_noise", default=0.001, lo=0.0, hi=0.5),
+        carry_rot_noise=d.number("carry_rot_noise", default=0.002, lo=0.0, hi=1.0),
+    )
+    if dem.carry_from is not None and not any(k.time >= dem.carry_from for k in keys[:-1]):
+        raise TaskFileError(
+            f"demonstrator.carry_from = {dem.carry_from:g} s: must be at or before a key time "
+            f"other than the last ({', '.join(f'{t:g}' for t in times)} s)"
+        )
+    d.done()
+    return dem
+
+
+def _parse_timing(root: _Reader) -> DemoTimingSpec:
+    """``[demonstrations]``: how recorded time maps onto the task's duration."""
+    r = root.table("demonstrations")
+    spec = DemoTimingSpec(
+        timing=r.string("timing", default="stretch", choices=TIMINGS),
+        idle_speed=r.number("idle_speed", default=0.01, lo=0.0, lo_open=True, hi=10.0),
+        max_duration_ratio=r.number("max_duration_ratio", default=2.0, lo=1.0, hi=1e6),
+    )
+    r.done()
+    if "idle_speed" in r.t and spec.timing != "trim":
+        raise TaskFileError("demonstrations.idle_speed applies to timing = 'trim' only")
+    return spec
+
+
 def parse_task(data: Mapping[str, Any], source: str = "<task>") -> TaskSpec:
     """Validate a parsed TOML document and build the :class:`TaskSpec`.
 
@@ -525,48 +619,13 @@ def parse_task(data: Mapping[str, Any], source: str = "<task>") -> TaskSpec:
         if not thresholds:
             raise TaskFileError("thresholds: at least one success threshold is required")
 
-        d = root.table("demonstrator")
-        keys = []
-        for kk in d.tables("keys"):
-            keys.append(
-                KeySpec(
-                    time=kk.number("time", lo=0.0, hi=duration),
-                    pos=kk.vector("pos", shape=(A, 3)),
-                    quat=kk.vector("quat", shape=(A, 4), unit=True),
-                    hold=kk.number("hold", default=0.0, lo=0.0),
-                )
-            )
-            kk.done()
-        if len(keys) < 2:
-            raise TaskFileError("demonstrator.keys: at least 2 key poses are required")
-        times = [k.time for k in keys]
-        if any(b <= a for a, b in zip(times, times[1:], strict=False)):
-            raise TaskFileError(f"demonstrator.keys: times must be strictly increasing, got {times}")
-        dem = DemonstratorSpec(
-            keys=tuple(keys),
-            n_demos=d.number("n_demos", default=30, lo=2, hi=10000, integer=True),
-            dt=d.number("dt", default=0.02, lo=0.0, lo_open=True, hi=1.0),
-            timing_jitter=d.number("timing_jitter", default=0.07, lo=0.0, hi=0.5),
-            key_pos_noise=d.number("key_pos_noise", default=0.006, lo=0.0, hi=0.5),
-            key_rot_noise=d.number("key_rot_noise", default=0.01, lo=0.0, hi=1.0),
-            bias_pos=d.number("bias_pos", default=0.012, lo=0.0, hi=0.5),
-            bias_rot=d.number("bias_rot", default=0.01, lo=0.0, hi=1.0),
-            path_noise=d.number("path_noise", default=0.002, lo=0.0, hi=0.5),
-            carry_from=d.number("carry_from", default=None, lo=0.0, hi=duration),
-            carry_pos_noise=d.number("carry_pos_noise", default=0.001, lo=0.0, hi=0.5),
-            carry_rot_noise=d.number("carry_rot_noise", default=0.002, lo=0.0, hi=1.0),
-        )
-        if dem.carry_from is not None and not any(k.time >= dem.carry_from for k in keys[:-1]):
-            raise TaskFileError(
-                f"demonstrator.carry_from = {dem.carry_from:g} s: must be at or before a key time "
-                f"other than the last ({', '.join(f'{t:g}' for t in times)} s)"
-            )
-        d.done()
+        dem = _parse_demonstrator(root, A, duration) if "demonstrator" in data else None
+        timing = _parse_timing(root) if "demonstrations" in data else DemoTimingSpec()
         root.done()
     except TaskFileError as exc:
         raise TaskFileError(f"{source}: {exc}") from None
     return TaskSpec(name, kind, description, duration, n_steps, rate, rig, scene,
-                    tuple(targets), attitude, thresholds, base_penalty, dem)
+                    tuple(targets), attitude, thresholds, base_penalty, dem, timing)
 
 
 def builtin_tasks() -> tuple[str, ...]:

@@ -1,0 +1,97 @@
+"""Can each arm reach the points a task asks it to be at?
+
+A task names TCP positions for its arms: the targets of the reward
+(``[[targets]]``), the grasp points of ``[[grasps]]`` at the grasp times (on
+the object at its scene pose) and, for a grasping task, the grasp points of
+the carried object at its goal pose (``[attitude] goal`` and ``quat``).  A
+point farther from an arm's shoulder than a Panda can stretch can never be
+met, whatever the learner does; such a task is refused before anything runs.
+
+The reach is an upper bound from the kinematic model
+(:mod:`dereps.robots.panda`): the shoulder is the intersection of joints 1
+and 2 (``d_1`` above the base), and the TCP is at most the sum of the
+lengths of the shoulder-elbow, elbow-wrist and wrist-TCP segments from it
+(triangle inequality).  A point beyond it is unreachable; a point within it
+may still be (orientation, joint limits), which the IK checks of the
+demonstrator's key poses and of the execution report.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dereps.errors import TaskFileError
+from dereps.robots.panda import DH_A, DH_D, FLANGE_D, TCP_Z
+from dereps.rotations import quat_to_matrix
+
+__all__ = ["PANDA_REACH", "SHOULDER_HEIGHT", "shoulders", "task_points", "check_task_reach"]
+
+#: Height of the shoulder (joints 1 and 2 intersect) above the arm base, m.
+SHOULDER_HEIGHT = float(DH_D[0])
+
+#: Largest possible distance of the TCP from the shoulder, m (an upper bound).
+PANDA_REACH = float(
+    np.hypot(DH_D[2], DH_A[3])  # shoulder -> elbow (joint 4)
+    + np.hypot(DH_D[4], DH_A[4])  # elbow -> wrist (joints 5, 6)
+    + np.hypot(DH_A[6], FLANGE_D + TCP_Z)  # wrist -> TCP
+)
+
+
+def shoulders(rig: Any) -> NDArray[np.float64]:
+    """World positions of every arm's shoulder, ``(A, 3)`` m (base body at its initial pose)."""
+    pos, quat = rig.arm_base_world()
+    return pos + quat_to_matrix(quat)[..., :, 2] * SHOULDER_HEIGHT
+
+
+def task_points(task: Any) -> list[tuple[int, str, NDArray[np.float64]]]:
+    """Every TCP position the task asks for: ``(arm, description, position (3,) m)``.
+
+    Targets; grasp points at their grasp time (an object grasped earlier by
+    another arm may have moved, so only each object's first grasp(s) are
+    placed on its scene pose); for a task with ``[attitude]``, the carried
+    object's grasp points at its goal pose.
+    """
+    points: list[tuple[int, str, NDArray[np.float64]]] = []
+    for i, tp in enumerate(task.targets):
+        points.append((tp.arm, f"targets[{i}] ({tp.label}, t = {tp.time:g} s)",
+                       np.asarray(tp.pos, dtype=float)))
+    objects = {o.name: o for o in task.scene.objects}
+    first: dict[str, float] = {}
+    for g in task.scene.grasps:
+        first[g.obj] = min(first.get(g.obj, np.inf), g.time)
+    att = task.attitude
+    for i, g in enumerate(task.scene.grasps):
+        o = objects[g.obj]
+        if g.time <= first[g.obj]:
+            p = np.asarray(o.pos, float) + quat_to_matrix(np.asarray(o.quat, float)) @ g.point
+            points.append((g.arm, f"grasps[{i}] (on {g.obj!r} at t = {g.time:g} s)", p))
+        if att is not None and att.object == g.obj:
+            p = np.asarray(att.goal, float) + quat_to_matrix(np.asarray(att.quat, float)) @ g.point
+            points.append((g.arm, f"grasps[{i}] with {g.obj!r} at the attitude goal", p))
+    return points
+
+
+def check_task_reach(task: Any, rig: Any) -> None:
+    """Refuse a task asking an arm for a TCP position beyond its reach.
+
+    Raises
+    ------
+    TaskFileError
+        Naming every (arm, point) out of reach, its position, its distance
+        from the arm's shoulder and the reach (:data:`PANDA_REACH`).
+    """
+    sh = shoulders(rig)
+    bad = []
+    for arm, what, p in task_points(task):
+        d = float(np.linalg.norm(p - sh[arm]))
+        if d > PANDA_REACH:
+            bad.append(f"arm {arm} cannot reach {what} at {np.round(p, 3).tolist()} m: "
+                       f"{d:.3f} m from its shoulder at {np.round(sh[arm], 3).tolist()} m")
+    if bad:
+        raise TaskFileError(
+            f"task {task.name!r}: point(s) out of reach (a Panda's TCP is at most "
+            f"{PANDA_REACH:.3f} m from its shoulder): {'; '.join(bad)}"
+        )
