@@ -46,6 +46,7 @@ def main(
     """dereps: ProMP from demonstrations + REPS with three search mechanisms."""
     _state["debug"] = debug
     warnings.showwarning = _show_warning
+    warnings.simplefilter("always", DerepsWarning)  # every warning of this command, as one line
 
 
 _default_showwarning = warnings.showwarning
