@@ -24,72 +24,8 @@ T1 = 3.0
 T2 = 7.0
 DOWN = "[0.0, 0.70710678, 0.70710678, 0.0]"  # fingers across x, pointing down
 
-TASK = f"""
-[task]
-name = "my_assembly"
-kind = "assembly"
-description = "my parts, my timing"
-duration = {DURATION}
-n_steps = 100
-reward_rate = 1.0e4
-
-[rig]
-layout = "dual_panda"
-separation = 0.7
-
-[[objects]]
-name = "groove"
-pos = [0.50, 0.20, 0.10]
-mass = 0.15
-boxes = [[0.0, 0.03, 0.0, 0.02, 0.02, 0.02], [0.015, -0.01, 0.0, 0.005, 0.02, 0.02],
-         [-0.015, -0.01, 0.0, 0.005, 0.02, 0.02]]
-
-[[objects]]
-name = "protrusion"
-pos = [0.50, -0.20, 0.10]
-mass = 0.15
-boxes = [[0.0, -0.01, 0.0, 0.02, 0.03, 0.02], [0.0, 0.04, 0.0, 0.009, 0.02, 0.015]]
-
-[[grasps]]
-arm = 0
-object = "groove"
-time = {T1}
-point = [0.0, 0.03, 0.0]
-
-[[grasps]]
-arm = 1
-object = "protrusion"
-time = {T1}
-point = [0.0, -0.02, 0.0]
-
-[[targets]]
-label = "grip"
-arm = 0
-time = {T1}
-pos = [0.50, 0.23, 0.10]
-
-[[targets]]
-label = "grip"
-arm = 1
-time = {T1}
-pos = [0.50, -0.22, 0.10]
-
-[[targets]]
-label = "dock"
-arm = 0
-time = {T2}
-pos = [0.55, 0.08, 0.35]
-
-[[targets]]
-label = "dock"
-arm = 1
-time = {T2}
-pos = [0.55, -0.021, 0.35]
-
-[thresholds]
-grip_error_m = 2.0e-3
-dock_error_m = 1.0e-3
-"""
+#: The task file of examples/my_task.toml (t1, t2 and the duration above are its values).
+TASK = (Path(__file__).resolve().parents[1] / "examples" / "my_task.toml").read_text(encoding="utf-8")
 
 DEMONSTRATOR = f"""
 [demonstrator]

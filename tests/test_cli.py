@@ -19,7 +19,7 @@ from dereps.demos import save_demonstrations
 from dereps.skill import synthesize_demos
 from dereps.tasks.spec import builtin_tasks, load_task
 
-COMMANDS = ("learn", "demos", "render", "bench", "tasks")
+COMMANDS = ("learn", "demos", "render", "export", "bench", "tasks")
 runner = CliRunner()
 
 

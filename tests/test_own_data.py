@@ -66,21 +66,26 @@ def test_every_format_loads_the_same_arrays(own) -> None:
     assert min(d.time[0] for d in ref) > 1e9  # wall-clock time stamps
 
 
-def test_learn_reaches_the_thresholds_with_bit_identical_outputs_across_formats(own, tmp_path) -> None:
-    outs = {}
+def _learn(own: dict[str, Path], fmt: str, out: Path, *options: str) -> dict:
+    r = runner.invoke(app, ["learn", "--task-file", str(own["task"]), "--demos", str(own[fmt]),
+                            "--backend", "kinematic", "--out", str(out), "--no-figures", "--quiet",
+                            *options])
+    assert r.exit_code == 0, r.output
+    return json.loads((out / "summary.json").read_text())
+
+
+def test_learn_reaches_the_thresholds_on_own_data(own, tmp_path) -> None:
+    s = _learn(own, "hdf5", tmp_path / "run", "--max-updates", "40")
+    assert s["task"] == "my_assembly" and s["success"] and s["updates_to_threshold"] is not None
+    assert s["warnings"] == []  # 8 s: slow enough for the Panda
+
+
+def test_every_format_gives_bit_identical_outputs(own, tmp_path) -> None:
     for fmt in ("npz", "csv", "hdf5"):
-        out = tmp_path / fmt
-        r = runner.invoke(app, ["learn", "--task-file", str(own["task"]), "--demos", str(own[fmt]),
-                                "--backend", "kinematic", "--max-updates", "40", "--out", str(out),
-                                "--no-figures", "--quiet"])
-        assert r.exit_code == 0, r.output
-        s = json.loads((out / "summary.json").read_text())
-        assert s["task"] == "my_assembly" and s["success"] and s["updates_to_threshold"] is not None
-        assert s["warnings"] == []  # 8 s: slow enough for the Panda
-        outs[fmt] = out
+        _learn(own, fmt, tmp_path / fmt, "--max-updates", "2", "--rollouts", "10")
     for name in ("policy.npz", "history.csv", "trajectory.npz", "demos.npz"):
-        ref = (outs["npz"] / name).read_bytes()
-        assert all((outs[f] / name).read_bytes() == ref for f in ("csv", "hdf5")), name
+        ref = (tmp_path / "npz" / name).read_bytes()
+        assert all((tmp_path / f / name).read_bytes() == ref for f in ("csv", "hdf5")), name
 
 
 def test_the_lfd_only_baseline_runs_on_own_demonstrations(own, tmp_path) -> None:

@@ -26,7 +26,7 @@ pytestmark = pytest.mark.xdist_group("kill-resume")
 
 UPDATES = 15
 ARGS = ["learn", "--task", "assembly", "--backend", "kinematic", "--no-stop-at-threshold",
-        "--max-updates", str(UPDATES), "--rollouts", "16", "--seed", "7", "--no-figures"]
+        "--max-updates", str(UPDATES), "--rollouts", "16", "--seed", "7", "--no-figures", "--quiet"]
 COMPARED = ("policy.npz", "history.csv", "trajectory.npz", "demos.npz")
 
 
@@ -131,7 +131,8 @@ def test_sigint_exits_cleanly_with_the_resume_command(tmp_path: Path, uninterrup
     r = signal_at_update(out, update, signal.SIGINT)
     assert r.returncode == 130, r.stderr
     assert "Traceback" not in r.stderr
-    lines = r.stderr.strip().splitlines()
+    # the built-in assembly is too fast for the Panda's wrists: warned about first
+    lines = [ln for ln in r.stderr.strip().splitlines() if not ln.startswith("warning: ")]
     done = history_rows(out) - 1
     assert update <= done < UPDATES
     assert lines[0] == f"interrupted; the checkpoint of update {done} is intact. Resume with:"
