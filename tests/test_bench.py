@@ -304,6 +304,9 @@ def test_statistics_on_hand_made_runs() -> None:
     s = summarise(recs, max_updates=100)
     u = s["updates_to_threshold"]
     assert u["values"] == [10, 100, 30, 20, 100]  # failures (and errors) count as max_updates
+    # rollouts: at the threshold's row, a failure with all it spent, an error not at all
+    assert s["rollouts_to_threshold"]["values"] == [111, 441, 331, 221, None]
+    assert s["rollouts_to_threshold"]["median"] == pytest.approx(276.0)
     assert u["median"] == 30.0
     assert u["q25"] == 20.0 and u["q75"] == 100.0  # numpy's linear percentiles of 10,20,30,100,100
     assert s["success_rate"] == pytest.approx(3 / 5, abs=0)
@@ -341,7 +344,7 @@ def test_non_finite_numbers_become_null_and_statistics_survive_them(tmp_path: Pa
     res = aggregate(cfg, {("reps", 0): {**failed[0], "attempts": 2}, ("reps", 1): {**failed[1], "attempts": 2}})
     check_results_schema(res)
     md = results_markdown(res)
-    assert "| reps | 0 % | 10 (10-10) | - |" in md and md.count("- reps seed") == 2
+    assert "| reps | 0 % | - | 10 (10-10) |" in md and md.count("- reps seed") == 2
     json.dumps(strict_json(res), allow_nan=False)
 
 
@@ -357,7 +360,9 @@ def test_aggregate_and_markdown_of_hand_made_runs() -> None:
     assert res["methods"]["dereps"]["success_rate"] == 1.0
     assert res["methods"]["reps"]["updates_to_threshold"]["values"] == [100, 50]
     md = results_markdown({**res, "command": "dereps bench --seeds 2"})
-    assert "| dereps | 100 % | 6 (6-6) |" in md and "| reps | 50 % | 75 (62-88) |" in md
+    # rollouts first (at the threshold's history row; a failure with all it spent), then updates
+    assert "| dereps | 100 % | 67 (62-72) | 6 (6-6) |" in md
+    assert "| reps | 50 % | 441 (441-441) | 75 (62-88) |" in md  # no history row 50: the total
     assert md.rstrip().endswith("Produced by: `dereps bench --seeds 2`")
 
 

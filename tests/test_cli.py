@@ -143,7 +143,7 @@ BAD = [
     (["learn", "--max-updates", "0"], "max_updates must be an integer >= 1, got 0"),
     (["learn", "--seed", "-3"], "seed must be >= 0"),
     (["learn", "--n-demos", "1"], "n_demos must be >= 2"),
-    (["learn", "--method", "dreps"], "unknown method 'dreps'; valid methods are: cmaes, dereps, dereps-nolfd, prompt, reps, reps+buffer, reps+expand, reps+revisit, reps-nolfd"),
+    (["learn", "--method", "dreps"], "unknown method 'dreps'; valid methods are: cmaes, dereps, dereps-nolfd, prompt, reps, reps+buffer, reps+expand, reps+revisit, reps+revisit+buffer, reps-nolfd"),
     (["learn", "--method", "cmaes", "--revisit"], "the search mechanisms belong to REPS"),
     (["learn", "--revisit-mode", "both"], "unknown revisit_mode 'both'; valid revisit_modes are: mean, policy"),
     (["learn", "--buffer-decay", "0"], "buffer decay must be in (0, 1], got 0.0"),

@@ -172,6 +172,55 @@ def test_config_json_round_trip_ignores_unknown_keys_and_validates() -> None:
         LearnConfig.from_json({**data, "kl_bound": -1.0})
 
 
+# ------------------------------------------------------- the task's defaults
+def _task_with_learn(tmp_path: Path, table: str) -> str:
+    from importlib import resources
+
+    src = resources.files("dereps.tasks").joinpath("assembly.toml").read_text()
+    head, rest = src.split("[learn]", 1)
+    rest = rest.split("\n\n", 1)[1]  # drop the built-in [learn] table
+    p = tmp_path / "mine.toml"
+    p.write_text(head + table + "\n\n" + rest)
+    return str(p)
+
+
+def test_the_task_learn_table_sets_defaults_and_the_command_line_overrides(tmp_path: Path) -> None:
+    task = _task_with_learn(tmp_path, '[learn]\nmethod = "reps+revisit"\nkl_bound = 0.8\nmax_updates = 7\nbuffer = true')
+    c = LearnConfig.for_task(task, backend="kinematic")
+    assert (c.kl_bound, c.max_updates) == (0.8, 7)
+    assert (c.revisit, c.expand, c.buffer, c.lfd) == (True, False, True, True)  # method, then the switch key
+    c = LearnConfig.for_task(task, backend="kinematic", kl_bound=0.3, max_updates=None)
+    assert (c.kl_bound, c.max_updates) == (0.3, 7)  # None means "not given"
+    c = LearnConfig.for_task(task, method="reps", backend="kinematic")
+    assert (c.revisit, c.expand, c.buffer) == (False, False, False)  # an explicit method replaces the switches
+    assert c.kl_bound == 0.8  # ... not the other defaults
+    c = LearnConfig.for_task(task, method="reps", backend="kinematic", expand=True)
+    assert c.method == "reps+expand"
+
+
+def test_the_task_learn_table_is_validated_with_the_key_named(tmp_path: Path) -> None:
+    with pytest.raises(DerepsError, match=r"\[learn\].*kl_bound"):
+        LearnConfig.for_task(_task_with_learn(tmp_path, "[learn]\nkl_bound = 100.0"), backend="kinematic")
+    with pytest.raises(UnknownNameError, match="reps\\+revisit\\+buffer"):
+        LearnConfig.for_task(_task_with_learn(tmp_path, '[learn]\nmethod = "fast"'), backend="kinematic")
+
+
+def test_builtin_defaults_are_what_the_summary_records(tmp_path: Path) -> None:
+    """``dereps learn --task grasp`` with no option learns with the grasp file's [learn]."""
+    from typer.testing import CliRunner
+
+    from dereps.cli import app
+
+    r = CliRunner().invoke(app, ["learn", "--task", "grasp", "--backend", "kinematic", "--rollouts", "4",
+                                 "--max-updates", "1", "--n-demos", "4", "--no-figures",
+                                 "--out", str(tmp_path / "g")], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    conf = json.loads((tmp_path / "g" / "summary.json").read_text())["config"]
+    assert (conf["kl_bound"], conf["expand"], conf["revisit"], conf["buffer"]) == (1.0, False, True, True)
+    assert conf["max_updates"] == 1 and conf["rollouts"] == 4  # the command line wins
+    assert LearnConfig.for_task("grasp").max_updates == 500
+
+
 def test_unknown_method_lists_valid_ones() -> None:
     with pytest.raises(UnknownNameError) as info:
         config_for_method("dreps", backend="kinematic")

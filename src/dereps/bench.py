@@ -40,13 +40,13 @@ import time as _time
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from dereps.checkpoint import atomic_write_text
 from dereps.errors import BackendError, ConfigError, UnknownNameError
-from dereps.learn import METHODS, LearnConfig, build_skill, config_for_method, learn, shape_metrics
+from dereps.learn import METHODS, LearnConfig, build_skill, learn, shape_metrics
 
 __all__ = ["BENCH_METHODS", "BenchConfig", "run_one", "run_bench", "summarise", "aggregate"]
 
@@ -64,26 +64,31 @@ class BenchConfig:
     methods : tuple of str
         Names from :data:`BENCH_METHODS`.
     seeds : int
-        Runs per method, seeds ``0 .. seeds - 1``.
+        Runs per method, seeds ``seed_start .. seed_start + seeds - 1``.
     backend : str
-    max_updates, rollouts : int
-    kl_bound : float
+    max_updates, rollouts : int or None
+    kl_bound : float or None
+        None: the task's ``[learn]`` value, else the library's default
+        (:meth:`dereps.learn.LearnConfig.for_task`); resolved on construction.
     workers : int or None
         Local worker processes (default: all cores).
     ray : str or None
         Ray address (``"auto"``, ``"local"`` for a new local cluster, or
         ``"ray://..."``); None runs on local processes.
+    seed_start : int
+        First seed (>= 0).
     """
 
     task: str = "assembly"
     methods: tuple[str, ...] = ("dereps", "reps")
     seeds: int = 50
     backend: str = "kinematic"
-    max_updates: int = 300
-    rollouts: int = 100
-    kl_bound: float = 0.5
+    max_updates: int | None = None
+    rollouts: int | None = None
+    kl_bound: float | None = None
     workers: int | None = None
     ray: str | None = None
+    seed_start: int = 0
 
     def __post_init__(self) -> None:
         if isinstance(self.methods, str) or not all(isinstance(m, str) for m in self.methods):
@@ -91,7 +96,12 @@ class BenchConfig:
         object.__setattr__(self, "methods", tuple(self.methods))
         if not self.methods:
             raise ConfigError("at least one method is needed")
-        for name in ("seeds", "max_updates", "rollouts"):
+        # validates backend, K, epsilon, max_updates, and fills in the task's defaults
+        resolved = LearnConfig.for_task(self.task, backend=self.backend, max_updates=self.max_updates,
+                                        rollouts=self.rollouts, kl_bound=self.kl_bound)
+        for name in ("max_updates", "rollouts", "kl_bound"):
+            object.__setattr__(self, name, getattr(resolved, name))
+        for name in ("seeds", "max_updates", "rollouts", "seed_start"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
                 raise ConfigError(f"{name} must be an integer, got {v!r}")
@@ -112,11 +122,10 @@ class BenchConfig:
             )
         if int(self.seeds) != self.seeds or self.seeds < 1:
             raise ConfigError(f"seeds must be an integer >= 1, got {self.seeds}")
+        if self.seed_start < 0:
+            raise ConfigError(f"seed_start must be >= 0, got {self.seed_start}")
         if self.workers is not None and self.workers < 1:
             raise ConfigError(f"workers must be >= 1, got {self.workers}")
-        # validates backend, K, epsilon, max_updates
-        LearnConfig(task=self.task, backend=self.backend, max_updates=self.max_updates,
-                    rollouts=self.rollouts, kl_bound=self.kl_bound)
         # and the task, here: a bad task name or file must not become seeds x methods failed runs
         from dereps.learn import check_reachable, check_timing
         from dereps.tasks.reward import check_thresholds
@@ -131,9 +140,15 @@ class BenchConfig:
         """One plain-dict run spec per (method, seed)."""
         from dereps.tasks.spec import task_digest
 
-        base = {k: v for k, v in asdict(self).items() if k not in ("methods", "seeds", "workers", "ray")}
+        base = {k: v for k, v in asdict(self).items()
+                if k not in ("methods", "seeds", "workers", "ray", "seed_start")}
         base["task_sha256"] = task_digest(self.task)  # an edited task file is another benchmark
-        return [dict(base, method=m, seed=s) for m in self.methods for s in range(self.seeds)]
+        return [dict(base, method=m, seed=s) for m in self.methods for s in self.seed_range]
+
+    @property
+    def seed_range(self) -> range:
+        """The seeds of the benchmark."""
+        return range(self.seed_start, self.seed_start + self.seeds)
 
 
 def run_one(spec: dict[str, Any]) -> dict[str, Any]:
@@ -156,7 +171,7 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
     elif method == "dapg":
         rec = _run_dapg(common)
     else:
-        res = learn(config_for_method(method, **common), None, figures=False)
+        res = learn(LearnConfig.for_task(method=method, **common), None, figures=False)
         rec = res.to_json()
         rec["history"] = {"header": list(res.history_header), "rows": [list(r) for r in res.history]}
         rec["trajectory"] = np.asarray(res.trajectory).tolist()
@@ -232,7 +247,7 @@ def _jsonable(x: Any) -> Any:
 def _run_condition(common: dict[str, Any]) -> dict[str, Any]:
     from dereps.skill import condition_on_task
 
-    cfg = LearnConfig(**common)
+    cfg = LearnConfig.for_task(**common)
     skill, promp, _, _ = build_skill(cfg)
     cond = condition_on_task(promp, skill.task)
     ev, _ = skill.evaluate(cond.mean[None])
@@ -582,11 +597,22 @@ def summarise(records: Sequence[dict[str, Any]], max_updates: int) -> dict[str, 
     maha = [_nan(r["shape"].get("mahalanobis")) for r in records if r.get("shape")]
     walls = [_nan(r["wall_s"]) for r in records if "error" not in r]  # a failed run has no time
     rr = np.array([_nan(x) for x in rollouts], dtype=float)
+    # a run that does not reach the threshold counts with every rollout it spent
+    # (a run that failed with an error has no count: it is left out here)
+    spent = np.array([np.nan if "error" in r else _nan(r.get("rollouts")) for r in records], dtype=float)
+    rt = np.where(reached, rr, spent)
+    rt_ok = rt[np.isfinite(rt)]
     return {
         "success_rate": float(reached.mean()) if len(records) else 0.0,
         "updates_to_threshold": {
             "median": float(np.median(u)), "q25": float(np.percentile(u, 25)),
             "q75": float(np.percentile(u, 75)), "values": [int(x) for x in u],
+        },
+        "rollouts_to_threshold": {
+            "median": float(np.median(rt_ok)) if rt_ok.size else None,
+            "q25": float(np.percentile(rt_ok, 25)) if rt_ok.size else None,
+            "q75": float(np.percentile(rt_ok, 75)) if rt_ok.size else None,
+            "values": [None if not np.isfinite(x) else int(x) for x in rt],
         },
         "rollouts_to_threshold_median": _nanmedian(rr),
         "final_metrics_median": finals,
@@ -609,10 +635,11 @@ def aggregate(config: BenchConfig, records: dict[tuple[str, int], dict[str, Any]
     """The ``results.json`` document of a finished benchmark."""
     methods = {}
     for m in config.methods:
-        recs = [records[(m, s)] for s in range(config.seeds) if (m, s) in records]
-        methods[m] = summarise(recs, config.max_updates)
+        recs = [records[(m, s)] for s in config.seed_range if (m, s) in records]
+        methods[m] = summarise(recs, cast(int, config.max_updates))  # resolved on construction
     return {"task": config.task, "backend": config.backend, "max_updates": config.max_updates,
-            "rollouts": config.rollouts, "seeds": config.seeds, "kl_bound": config.kl_bound,
+            "rollouts": config.rollouts, "seeds": config.seeds, "seed_start": config.seed_start,
+            "kl_bound": config.kl_bound,
             "methods": methods}
 
 
@@ -622,7 +649,7 @@ def results_markdown(results: dict[str, Any]) -> str:
         f"### {results['task']} on {results['backend']} "
         f"({results['seeds']} seeds, K = {results['rollouts']}, at most {results['max_updates']} updates)",
         "",
-        "| method | success | updates to threshold, median (IQR) | rollouts to threshold (median) "
+        "| method | success | rollouts to threshold, median (IQR) | updates to threshold, median (IQR) "
         "| final metrics (median) | shape distance (m) | wall (s, median) |",
         "|---|---|---|---|---|---|---|",
     ]
@@ -630,14 +657,15 @@ def results_markdown(results: dict[str, Any]) -> str:
         u = m["updates_to_threshold"]
         fm = ", ".join(f"{k} {'-' if v is None else f'{v:.2e}'}"
                        for k, v in m["final_metrics_median"].items()
-                       if k.endswith(("error_m", "max_rad")) and "arm" not in k)
+                       if k.endswith(("error_m", "max_rad", "angle_rad", "slip_m")) and "arm" not in k)
         wall = m["wall_s_median"]
-        ro = m["rollouts_to_threshold_median"]
+        ro = m.get("rollouts_to_threshold") or {}
+        ro_s = "-" if ro.get("median") is None else f"{ro['median']:.0f} ({ro['q25']:.0f}-{ro['q75']:.0f})"
         sd = m["shape_distance_median"]
         lines.append(
-            f"| {name} | {100 * m['success_rate']:.0f} % | {u['median']:.0f} ({u['q25']:.0f}-{u['q75']:.0f}) "
-            f"| {'-' if ro is None else f'{ro:.0f}'} | {fm} | {'-' if sd is None else f'{sd:.4f}'} "
-            f"| {'-' if wall is None else f'{wall:.1f}'} |"
+            f"| {name} | {100 * m['success_rate']:.0f} % | {ro_s} "
+            f"| {u['median']:.0f} ({u['q25']:.0f}-{u['q75']:.0f}) | {fm} "
+            f"| {'-' if sd is None else f'{sd:.4f}'} | {'-' if wall is None else f'{wall:.1f}'} |"
         )
     failed = [(name, r["seed"], r["error"]) for name, m in results["methods"].items()
               for r in m["runs"] if "error" in r]

@@ -29,6 +29,9 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
 
 _state = {"debug": False}
 
+#: How ``--help`` shows an option whose default comes from the task file.
+_TASK_DEFAULT = "the task's [learn], else the library's"
+
 
 def _version(value: bool) -> None:
     if value:
@@ -107,50 +110,41 @@ def learn(
     demos: Annotated[Path | None, typer.Option(help="Demonstrations (.npz, .h5, CSV dir); default: synthetic.")] = None,
     backend: Annotated[str, typer.Option(help="mujoco or kinematic.")] = "mujoco",
     method: Annotated[str | None, typer.Option(
-        help="dereps, reps, reps+revisit, reps+expand, reps+buffer, dereps-nolfd, reps-nolfd, "
-             "cmaes or prompt; explicit --revisit/--expand/--buffer/--lfd flags override it.")] = None,
+        help="dereps, reps, reps+revisit, reps+expand, reps+buffer, reps+revisit+buffer, dereps-nolfd, "
+             "reps-nolfd, cmaes or prompt (default: the task's [learn] method, else dereps); explicit "
+             "--revisit/--expand/--buffer/--lfd flags override it.")] = None,
     seed: Annotated[int, typer.Option(help="Seeds every random draw.")] = 0,
-    max_updates: Annotated[int, typer.Option(help="Most policy updates (>= 1).")] = 300,
-    rollouts: Annotated[int, typer.Option(help="Rollouts K per update (>= 2).")] = 100,
-    kl_bound: Annotated[float, typer.Option(help="KL bound epsilon, in (0, log K).")] = 0.5,
-    n_basis: Annotated[int, typer.Option(help="Basis functions per DoF (>= 2).")] = 30,
+    max_updates: Annotated[int | None, typer.Option(help="Most policy updates (>= 1).", show_default=_TASK_DEFAULT)] = None,
+    rollouts: Annotated[int | None, typer.Option(help="Rollouts K per update (>= 2).", show_default=_TASK_DEFAULT)] = None,
+    kl_bound: Annotated[float | None, typer.Option(help="KL bound epsilon, in (0, log K).", show_default=_TASK_DEFAULT)] = None,
+    n_basis: Annotated[int | None, typer.Option(help="Basis functions per DoF (>= 2).", show_default=_TASK_DEFAULT)] = None,
     n_demos: Annotated[int | None, typer.Option(help="Synthetic demonstrations (default: the task's).")] = None,
-    revisit: Annotated[bool | None, typer.Option(help="Revisiting mechanism (Eq. 30).", show_default="on")] = None,
-    expand: Annotated[bool | None, typer.Option(help="Expanded search (Eq. 31).", show_default="on")] = None,
-    buffer: Annotated[bool | None, typer.Option(help="Experience buffer (Eq. 32).", show_default="on")] = None,
-    lfd: Annotated[bool | None, typer.Option(help="Initialise from the demonstrations (else a broad prior).", show_default="on")] = None,
-    revisit_mode: Annotated[str, typer.Option(help="What a rejected update reverts: mean (keeps the contracted covariance) or policy (literal Eq. 30).")] = "mean",
-    buffer_decay: Annotated[float, typer.Option(help="Per-update decay of the buffer's beta, in (0, 1]; 1 = constant beta (literal Eq. 32).")] = 0.9,
+    revisit: Annotated[bool | None, typer.Option(help="Revisiting mechanism (Eq. 30).", show_default=_TASK_DEFAULT)] = None,
+    expand: Annotated[bool | None, typer.Option(help="Expanded search (Eq. 31).", show_default=_TASK_DEFAULT)] = None,
+    buffer: Annotated[bool | None, typer.Option(help="Experience buffer (Eq. 32).", show_default=_TASK_DEFAULT)] = None,
+    lfd: Annotated[bool | None, typer.Option(help="Initialise from the demonstrations (else a broad prior).", show_default=_TASK_DEFAULT)] = None,
+    revisit_mode: Annotated[str | None, typer.Option(help="What a rejected update reverts: mean (keeps the contracted covariance) or policy (literal Eq. 30).", show_default=_TASK_DEFAULT)] = None,
+    buffer_decay: Annotated[float | None, typer.Option(help="Per-update decay of the buffer's beta, in (0, 1]; 1 = constant beta (literal Eq. 32).", show_default=_TASK_DEFAULT)] = None,
     threads: Annotated[int | None, typer.Option(help="MuJoCo physics threads (default: all cores); changes speed, not numbers.")] = None,
-    stop_at_threshold: Annotated[bool, typer.Option(help="Stop when the mean meets the thresholds.")] = True,
+    stop_at_threshold: Annotated[bool | None, typer.Option(help="Stop when the mean meets the thresholds.", show_default=_TASK_DEFAULT)] = None,
     out: Annotated[Path, typer.Option(help="Run directory.")] = Path("runs/learn"),
     resume: Annotated[bool, typer.Option(help="Continue the run in --out.")] = False,
     force: Annotated[bool, typer.Option(help="Overwrite a previous run in --out.")] = False,
     figures: Annotated[bool, typer.Option(help="Write figures and renders.")] = True,
 ) -> None:
     """Learn a skill from demonstrations and improve it by REPS."""
-    from dereps.learn import METHODS, LearnConfig
+    from dereps.learn import LearnConfig
     from dereps.learn import learn as run
 
     with _sigterm_as_interrupt():
         try:
-            flags: dict[str, Any] = {k: v for k, v in (("revisit", revisit), ("expand", expand), ("buffer", buffer),
-                                       ("lfd", lfd)) if v is not None}
-            if method is not None:
-                from dereps.errors import UnknownNameError
-
-                if method not in METHODS:
-                    raise UnknownNameError("method", method, METHODS)
-                optimizer, *mech = METHODS[method]
-                base: dict[str, Any] = dict(zip(("revisit", "expand", "buffer", "lfd"), mech, strict=True))
-            else:
-                optimizer, base = "reps", {"revisit": True, "expand": True, "buffer": True, "lfd": True}
-            cfg = LearnConfig(
-                task=str(task_file) if task_file else task, backend=backend, optimizer=optimizer,
+            cfg = LearnConfig.for_task(
+                str(task_file) if task_file else task, method=method, backend=backend,
                 seed=seed, max_updates=max_updates, rollouts=rollouts, kl_bound=kl_bound,
                 n_basis=n_basis, n_demos=n_demos, demos=str(demos) if demos else None,
                 stop_at_threshold=stop_at_threshold, revisit_mode=revisit_mode,
-                buffer_decay=buffer_decay, threads=threads, **{**base, **flags},
+                buffer_decay=buffer_decay, threads=threads, revisit=revisit, expand=expand,
+                buffer=buffer, lfd=lfd,
             )
             res = run(cfg, out, resume=resume, force=force, progress=sys.stderr.isatty(), figures=figures)
         except KeyboardInterrupt as exc:
@@ -231,10 +225,11 @@ def render(
 def bench(
     task: Annotated[str, typer.Option(help="Built-in task or TOML file.")] = "assembly",
     method: Annotated[list[str] | None, typer.Option(help="Method (repeatable); default: all.")] = None,
-    seeds: Annotated[int, typer.Option(help="Runs per method (seeds 0..N-1).")] = 50,
-    max_updates: Annotated[int, typer.Option(help="Most policy updates per run.")] = 300,
-    rollouts: Annotated[int, typer.Option(help="Rollouts K per update.")] = 100,
-    kl_bound: Annotated[float, typer.Option(help="KL bound epsilon.")] = 0.5,
+    seeds: Annotated[int, typer.Option(help="Runs per method (seeds S..S+N-1, S = --seed-start).")] = 50,
+    seed_start: Annotated[int, typer.Option(help="First seed S.")] = 0,
+    max_updates: Annotated[int | None, typer.Option(help="Most policy updates per run.", show_default=_TASK_DEFAULT)] = None,
+    rollouts: Annotated[int | None, typer.Option(help="Rollouts K per update.", show_default=_TASK_DEFAULT)] = None,
+    kl_bound: Annotated[float | None, typer.Option(help="KL bound epsilon.", show_default=_TASK_DEFAULT)] = None,
     backend: Annotated[str, typer.Option(help="kinematic or mujoco.")] = "kinematic",
     workers: Annotated[int | None, typer.Option(help="Local worker processes (default: all cores).")] = None,
     ray: Annotated[str | None, typer.Option(help="Ray address: auto, local, or ray://host:port.")] = None,
@@ -249,7 +244,7 @@ def bench(
         try:
             cfg = BenchConfig(task=task, methods=tuple(method or BENCH_METHODS), seeds=seeds,
                               backend=backend, max_updates=max_updates, rollouts=rollouts,
-                              kl_bound=kl_bound, workers=workers, ray=ray)
+                              kl_bound=kl_bound, workers=workers, ray=ray, seed_start=seed_start)
             res = run_bench(cfg, out, progress=sys.stderr.isatty(), command=cmd, figures=figures)
         except KeyboardInterrupt as exc:
             typer.secho(f"interrupted; finished runs are kept in {out}/runs/. Run the same command "

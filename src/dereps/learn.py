@@ -70,6 +70,7 @@ __all__ = [
     "OUTPUT_FILES",
     "check_reachable",
     "check_timing",
+    "SWITCHES",
 ]
 
 
@@ -99,7 +100,11 @@ METHODS: dict[str, tuple[str, bool, bool, bool, bool]] = {
     "reps-nolfd": ("reps", False, False, False, False),
     "cmaes": ("cmaes", False, False, False, True),
     "prompt": ("prompt", False, False, False, True),
+    "reps+revisit+buffer": ("reps", True, False, True, True),
 }
+
+#: The keys of :data:`METHODS`' tuples after the optimiser: the mechanism switches.
+SWITCHES = ("revisit", "expand", "buffer", "lfd")
 
 
 @dataclass(frozen=True)
@@ -267,6 +272,50 @@ class LearnConfig:
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
+
+    @classmethod
+    def for_task(cls, task: str = "assembly", method: str | None = None, **overrides: Any) -> LearnConfig:
+        """The config of a run on ``task`` with the task's own learner defaults.
+
+        A task file's ``[learn]`` table (:data:`dereps.tasks.spec.LEARN_KEYS`)
+        says how that task is learned (``method``, ``kl_bound``,
+        ``max_updates``, mechanism switches, ...).  Precedence, highest first:
+        ``overrides`` that are not None (the command line), the mechanism
+        switches of ``method`` (an explicit method replaces the task's choice
+        of mechanisms, not its other defaults), the task's ``[learn]``, the
+        field defaults of this class.
+
+        Raises
+        ------
+        UnknownNameError
+            ``method`` (or the task's ``learn.method``) is not in :data:`METHODS`.
+        TaskFileError
+            A ``[learn]`` value is out of range (the message names the key).
+        """
+        spec = load_task(task)
+        table = dict(spec.learn)
+        task_method = table.pop("method", None)
+
+        def switches(name: str) -> dict[str, Any]:
+            if name not in METHODS:
+                raise UnknownNameError("method", name, METHODS)
+            optimizer, *mech = METHODS[name]
+            return {"optimizer": optimizer, **dict(zip(SWITCHES, mech, strict=True))}
+
+        values: dict[str, Any] = {}
+        if method is None:
+            if task_method is not None:
+                values.update(switches(task_method))
+            values.update(table)
+        else:
+            values.update({k: v for k, v in table.items() if k not in SWITCHES})
+            values.update(switches(method))
+        try:
+            cls(task=task, **values)
+        except ConfigError as exc:
+            raise TaskFileError(f"{task}: [learn]: {exc}") from None
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(task=task, **values)
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> LearnConfig:

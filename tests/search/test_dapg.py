@@ -30,7 +30,9 @@ from dereps.skill import synthesize_demos
 from dereps.tasks.reward import evaluate, metric_names
 from dereps.tasks.spec import load_task
 
-TASK = dataclasses.replace(load_task("assembly"), n_steps=25)
+# The paper's Eq. 34 (grippers only): the property tests here are about DAPG's
+# updates, not about the parts' terms of the default reward.
+TASK = dataclasses.replace(load_task("assembly"), n_steps=25, reward_form="eq34")
 DEMOS = synthesize_demos(TASK, np.random.default_rng(0), 6)
 
 

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
-from dereps.rotations import quat_from_axis_angle
+from dereps.rotations import quat_from_axis_angle, rotate
 from dereps.sim.rollout import Rollout
 from dereps.tasks.reward import evaluate, interp_at
 from dereps.tasks.spec import load_task
@@ -28,6 +30,11 @@ def _rollout(task, K: int = 3) -> Rollout:
     obj_quat = np.tile([1.0, 0, 0, 0], (K, G, O, 1))
     for o, obj in enumerate(task.scene.objects):
         obj_pos[:, :, o] = obj.pos
+        # an assembly part sits where its gripper's dock target puts it (identity attitudes)
+        for g in task.scene.grasps:
+            dock = [p for p in task.targets if p.label == "dock" and p.arm == g.arm]
+            if g.obj == obj.name and dock:
+                obj_pos[:, :, o] = dock[0].pos - g.point
     quat = np.tile([0.0, 1, 0, 0], (K, G, A, 1))
     return Rollout(
         backend="test", time=t, ee_pos=ee, ee_quat=quat, joint_pos=np.zeros((K, G, A, 7)),
@@ -60,6 +67,68 @@ def test_assembly_perfect_then_offset() -> None:
     assert ev.metrics["dock_error_m"][1] == pytest.approx(3e-3)
     assert ev.metrics["dock_error_arm0_m"][1] == pytest.approx(0.0, abs=1e-12)
     assert not ev.success[1] and ev.success[0]
+
+
+def _with(ro: Rollout, **arrays: np.ndarray) -> Rollout:
+    return Rollout(**{**ro.__dict__, **arrays})
+
+
+def test_a_part_that_was_not_carried_is_not_a_success() -> None:
+    """The grippers at every target (Eq. 34 perfect), the protrusion left where it lay."""
+    task = load_task("assembly")
+    ro = _rollout(task, K=2)
+    pos = ro.object_pos.copy()
+    pi = ro.object_index("protrusion")
+    pos[1, :, pi] = next(o.pos for o in task.scene.objects if o.name == "protrusion")
+    ev = evaluate(task, _with(ro, object_pos=pos))
+    assert ev.metrics["dock_error_m"][1] < 1e-12 and ev.metrics["grip_error_m"][1] < 1e-12
+    assert ev.metrics["part_relative_error_m"][1] > 0.1
+    assert ev.success[0] and not ev.success[1]
+    assert ev.rewards[0] == pytest.approx(0.0, abs=1e-12) and ev.rewards[1] < -1.0
+    # the paper's Eq. 34 does not see it, but success still does
+    eq34 = dataclasses.replace(task, reward_form="eq34")
+    ev34 = evaluate(eq34, _with(ro, object_pos=pos))
+    np.testing.assert_allclose(ev34.rewards, 0.0, atol=1e-12)
+    assert not ev34.success[1]
+
+
+@pytest.mark.parametrize("angle, ok", [(0.02, True), (0.03, False)])
+def test_a_tilted_part_fails_beyond_the_angle_limit(angle: float, ok: bool) -> None:
+    task = load_task("assembly")
+    assert task.thresholds["part_relative_angle_rad"] == pytest.approx(0.025)
+    ro = _rollout(task, K=1)
+    q = ro.object_quat.copy()
+    q[0, :, ro.object_index("protrusion")] = quat_from_axis_angle([0.0, 0.0, 1.0], angle)
+    ev = evaluate(task, _with(ro, object_quat=q))
+    assert ev.metrics["part_relative_angle_rad"][0] == pytest.approx(angle, rel=1e-9)
+    assert bool(ev.success[0]) is ok
+    w = task.part_angle_weight
+    assert ev.rewards[0] == pytest.approx(-w * angle**2, rel=1e-9)
+
+
+def test_parts_moved_together_are_still_mated() -> None:
+    """Relative pose: the pair turned and shifted as one rigid body keeps zero part errors."""
+    task = load_task("assembly")
+    ro = _rollout(task, K=1)
+    q = quat_from_axis_angle([0.3, -0.5, 0.8], 0.2)
+    pos, quat = ro.object_pos.copy(), ro.object_quat.copy()
+    pivot = pos[0, 0, 0].copy()
+    for o in range(pos.shape[2]):
+        pos[0, :, o] = pivot + rotate(q, pos[0, :, o] - pivot) + np.array([0.01, -0.02, 0.03])
+        quat[0, :, o] = q
+    ev = evaluate(task, _with(ro, object_pos=pos, object_quat=quat))
+    assert ev.metrics["part_relative_error_m"][0] == pytest.approx(0.0, abs=1e-12)
+    assert ev.metrics["part_relative_angle_rad"][0] == pytest.approx(0.0, abs=1e-7)
+
+
+def test_space_assembly_thresholds_the_part_in_its_socket() -> None:
+    task = load_task("space_assembly3")
+    ro = _rollout(task, K=2)
+    pos = ro.object_pos.copy()
+    pos[1, :, ro.object_index("part")] += np.array([0.0, 6e-4, 0.0])  # 0.6 mm sideways in the socket
+    ev = evaluate(task, _with(ro, object_pos=pos))
+    assert ev.metrics["part_relative_error_m"][1] == pytest.approx(6e-4, rel=1e-9)
+    assert ev.success[0] and not ev.success[1]
 
 
 def test_assembly_part_relative_error() -> None:
@@ -133,6 +202,40 @@ def test_grasp_reward_sees_a_board_that_rolls_in_level_grippers() -> None:
     assert ev.rewards[1] == pytest.approx(expected, rel=1e-9)
     assert ev.rewards[1] < ev.rewards[0] == pytest.approx(1.0)
     assert not ev.success[1]
+
+
+@pytest.mark.parametrize("slip, ok", [(3e-3, True), (8e-3, False)])
+def test_a_board_that_slips_in_one_gripper_fails(slip: float, ok: bool) -> None:
+    """The board stays level and reaches its goal, but slides along one gripper during the transport."""
+    task = load_task("grasp")
+    ro = _rollout(task, K=1)
+    att = task.attitude
+    op = ro.object_pos.copy()
+    op[:, :, 0] = att.goal
+    ee = ro.ee_pos.copy()
+    mask = (ro.time >= att.start) & (ro.time <= att.end)
+    ramp = np.clip((ro.time - att.start) / (att.end - att.start), 0.0, 1.0)
+    ee[0, mask, 0] = att.goal + np.array([0.0, 0.17, 0.0])  # the grasp targets at t1 stay hit
+    ee[0, mask, 1] = att.goal + np.array([0.0, -0.17, 0.0])
+    ee[0, mask, 1, 1] += slip * ramp[mask]  # arm 1's TCP slides toward the middle of the board
+    ev = evaluate(task, _with(ro, object_pos=op, ee_pos=ee))
+    moved = slip * (ramp[mask][-1] - ramp[mask][0])  # from the first transport step on
+    assert ev.metrics["grip_slip_m"][0] == pytest.approx(moved, rel=1e-9)
+    assert ev.metrics["attitude_max_rad"][0] == pytest.approx(0.0, abs=1e-12)
+    assert bool(ev.success[0]) is ok
+
+
+def test_grasp_eq33_form_keeps_only_the_papers_terms() -> None:
+    task = dataclasses.replace(load_task("grasp"), reward_form="eq33")
+    ro = _rollout(task, K=1)
+    att = task.attitude
+    oq = ro.object_quat.copy()
+    late = (ro.time > 0.5 * (att.start + att.end)) & (ro.time <= att.end)
+    oq[0, late, 0] = quat_from_axis_angle([1.0, 0.0, 0.0], 3e-3)  # the board rolls in level grippers
+    ev = evaluate(task, _with(ro, object_quat=oq))
+    assert ev.metrics["attitude_max_rad"][0] == pytest.approx(3e-3, rel=1e-6)
+    assert ev.rewards[0] == pytest.approx(1.0, abs=1e-12)  # Eq. 33 sees level grippers only
+    assert not ev.success[0]
 
 
 def test_base_metrics() -> None:

@@ -67,6 +67,12 @@ CASES = [
     ("thresholds.dock_error_m", -1e-3, "thresholds.dock_error_m"),
     ("rig.layout", "octopus", "rig.layout"),
     ("rig.n_arms", 3, "dual_panda"),
+    ("reward.form", "eq33", "valid values are: parts, eq34"),  # a grasp form on an assembly
+    ("reward.part_pos_weight", -1.0, "reward.part_pos_weight"),
+    ("learn.kl_bonud", 0.5, "valid keys are: method"),       # unknown [learn] key
+    ("learn.kl_bound", "big", "learn.kl_bound"),
+    ("learn.expand", 1, "learn.expand"),
+    ("learn.max_updates", 2.5, "learn.max_updates"),
 ]
 
 
@@ -127,3 +133,24 @@ def test_carry_must_start_before_the_last_key() -> None:
 def test_reward_supremum_of_each_kind() -> None:
     assert load_task("assembly").reward_supremum == 0.0  # Eq. 34: minus a cost
     assert load_task("grasp").reward_supremum == 1.0  # Eq. 33: exp(-cost)
+
+
+def test_builtin_assembly_tasks_threshold_the_parts_relative_pose() -> None:
+    for name in ("assembly", "space_assembly3"):
+        t = load_task(name)
+        assert t.reward_form == "parts"
+        assert {"part_relative_error_m", "part_relative_angle_rad"} <= set(t.thresholds)
+    assert load_task("grasp").reward_form == "board"
+    assert "grip_slip_m" in load_task("grasp").thresholds
+
+
+def test_learn_table_and_reward_form_are_read() -> None:
+    data = _builtin("assembly")
+    data["learn"] = {"method": "reps", "kl_bound": 0.8, "expand": False}
+    data["reward"] = {"form": "eq34"}
+    t = parse_task(data, "x.toml")
+    assert dict(t.learn) == {"method": "reps", "kl_bound": 0.8, "expand": False}
+    assert t.reward_form == "eq34"
+    del data["learn"], data["reward"]
+    t = parse_task(data, "x.toml")
+    assert dict(t.learn) == {} and t.reward_form == "parts"

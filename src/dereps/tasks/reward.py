@@ -1,6 +1,6 @@
 """Rewards, metrics and success of a task, as pure functions of a Rollout.
 
-Assembly (Eq. 34)::
+Assembly, ``[reward] form = "eq34"`` (the paper's Eq. 34 as written)::
 
     r = -w * sum_targets || x_d - x_arm(t) ||^2
 
@@ -9,7 +9,26 @@ docking point at ``t2``.  The paper writes one docking point ``x_d^{t2}``
 for both arms; two grippers cannot be at one point, so each arm has its own
 docking point (the two points put the parts in their mated pose).
 
-Grasping (Eq. 33, plus the grasp and goal terms the task needs)::
+Assembly, ``form = "parts"`` (the default where two or more parts mate)::
+
+    r = eq34 - sum_parts ( w_p * || e_rel ||^2 + w_theta * theta_rel^2 )
+
+Eq. 34 scores the grippers, not the parts: a part that slipped in its
+gripper, or was never carried, leaves Eq. 34 unchanged.  The added terms
+score the parts themselves at ``t2``: ``e_rel`` is the error of a part's
+position relative to the first part, in the first part's frame
+(``R_1(t2)^T (p_i - p_1) - R_1(0)^T (d_i - d_1)``, with ``d`` the part
+positions the docking points imply when each part keeps its initial
+attitude), and ``theta_rel`` the geodesic angle between the parts' relative
+orientation ``q_1^* q_i`` at ``t2`` and the mated one (the initial relative
+orientation).  These are the ``part_relative_error_m`` and
+``part_relative_angle_rad`` metrics (their maximum over the parts), which the
+built-in assembly tasks threshold with limits derived from the parts'
+clearance and engagement length (see the task files).  ``w_p`` and
+``w_theta`` are ``[reward] part_pos_weight`` (1/m^2) and
+``part_angle_weight`` (1/rad^2).
+
+Grasping, ``form = "board"`` (the default: Eq. 33 plus the board terms the task needs)::
 
     r = exp(-( w_att * (sum_a mean_t theta_a(t)^2 + mean_t phi(t)^2 + max_t phi(t)^2)
              + w * (sum_targets ||x_d - x_arm||^2 + ||x_goal - x_board(end)||^2) ))
@@ -22,8 +41,14 @@ transport): the two terms of Eq. 33.  ``phi(t)`` is the measured attitude
 error of the board itself (the ``attitude_*_rad`` metrics), a term the task
 needs beyond Eq. 33: with real contacts (MuJoCo) the board rolls in the
 grippers when they are at different heights although both end-effectors
-stay level (measured: 13 mm height difference, 31 mrad roll, level
-end-effectors); its maximum is the success criterion.
+stay level; its maximum is the success criterion.  ``form = "eq33"`` keeps
+only the paper's terms:
+``exp(-(w_att * sum_a mean_t theta_a(t)^2 + w * sum_targets ||x_d - x_arm||^2))``.
+
+A board that slips in a gripper shows in ``grip_slip_m``: the largest
+displacement, over the transport, of a gripper's TCP in the board's frame
+from where it held the board at the start of the transport (any arm that
+grasps the board).
 
 Any number of arms ``A``: the sums run over every target point of every arm
 (a three-arm assembly has grip and dock points for all three arms).
@@ -49,11 +74,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dereps.errors import TaskFileError
-from dereps.rotations import quat_angle, quat_conjugate, quat_multiply, rotate
+from dereps.rotations import (
+    quat_align,
+    quat_angle,
+    quat_conjugate,
+    quat_multiply,
+    quat_normalize,
+    rotate,
+)
 from dereps.sim.rollout import Rollout
 from dereps.tasks.spec import TaskSpec
 
-__all__ = ["Evaluation", "evaluate", "metric_names", "interp_at"]
+__all__ = ["Evaluation", "evaluate", "metric_names", "interp_at", "part_errors", "grip_slip", "check_thresholds"]
 
 
 @dataclass(frozen=True)
@@ -90,9 +122,9 @@ def metric_names(task: TaskSpec) -> tuple[str, ...]:
     names = [f"{lab}_error_m" for lab in labels]
     names += [f"{p.label}_error_arm{p.arm}_m" for p in task.targets]
     if task.kind == "assembly" and _mating_pairs(task):
-        names.append("part_relative_error_m")
+        names += ["part_relative_error_m", "part_relative_angle_rad"]
     if task.kind == "grasp":
-        names += ["attitude_max_rad", "attitude_mean_rad", "goal_error_m"]
+        names += ["attitude_max_rad", "attitude_mean_rad", "goal_error_m", "grip_slip_m"]
     names += ["base_attitude_change_rad", "base_drift_m"]
     return tuple(dict.fromkeys(names))
 
@@ -105,24 +137,102 @@ def check_thresholds(task: TaskSpec) -> None:
             raise TaskFileError(f"thresholds.{k}: not a metric of this task; valid: {', '.join(valid)}")
 
 
-def _mating_pairs(task: TaskSpec) -> list[tuple[str, int, NDArray[np.float64]]]:
-    """(object, arm, desired object position at dock), one per distinct object, in grasp order.
+@dataclass(frozen=True)
+class _Part:
+    """A part that mates: its desired pose at docking (its initial attitude kept)."""
+
+    name: str
+    pos: NDArray[np.float64]   # (3,) m, world frame, at t2
+    quat: NDArray[np.float64]  # (4,) the initial attitude (w, x, y, z)
+
+
+def _mating_pairs(task: TaskSpec) -> list[_Part]:
+    """The parts that mate, one per distinct object, in grasp order.
 
     An object counts if an arm that grasps it has a dock target; an object
     held by several arms (a panel) appears once, through its first such
     arm.  Fewer than two distinct objects: nothing to mate (empty list).
     """
     objs = {o.name: o for o in task.scene.objects}
-    out: list[tuple[str, int, NDArray[np.float64]]] = []
+    out: list[_Part] = []
     for g in task.scene.grasps:
-        if any(name == g.obj for name, _, _ in out):
+        if any(p.name == g.obj for p in out):
             continue
         dock = [p for p in task.targets if p.label == "dock" and p.arm == g.arm]
         if dock:
             o = objs[g.obj]
             # Object pose at docking if its attitude is kept: p_obj = x_tcp - R(q0) point
-            out.append((g.obj, g.arm, dock[0].pos - rotate(o.quat, g.point)))
+            out.append(_Part(g.obj, dock[0].pos - rotate(o.quat, g.point), np.asarray(o.quat, float)))
     return out if len(out) >= 2 else []
+
+
+def _quat_at(time: NDArray[np.float64], q: NDArray[np.float64], t: float) -> NDArray[np.float64]:
+    """Unit quaternions (K, 4) of ``q`` (K, G, 4) at time ``t``: normalised blend of the neighbours."""
+    i = int(np.clip(np.searchsorted(time, t) - 1, 0, time.size - 2))
+    a = float(np.clip((t - time[i]) / (time[i + 1] - time[i]), 0.0, 1.0))
+    q1 = quat_align(q[:, i + 1], q[:, i])
+    return quat_normalize((1 - a) * q[:, i] + a * q1)
+
+
+def part_errors(task: TaskSpec, rollout: Rollout) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Relative position and angle errors of every mated part at t2 (the latest dock time).
+
+    Parameters
+    ----------
+    task : TaskSpec
+        An assembly task with at least two mating parts.
+    rollout : Rollout
+
+    Returns
+    -------
+    pos_err : ndarray, shape (K, P - 1)
+        ``|| R_1(t2)^T (p_i - p_1) - R_1(0)^T (d_i - d_1) ||`` for parts
+        ``i = 2..P``, m (module docstring).
+    angle_err : ndarray, shape (K, P - 1)
+        Geodesic angle between ``q_1^* q_i`` at t2 and the mated relative
+        orientation, rad.
+    """
+    parts = _mating_pairs(task)
+    if not parts:
+        raise TaskFileError(f"task {task.name!r} has fewer than two mating parts")
+    time = rollout.time
+    t2 = max(p.time for p in task.targets if p.label == "dock")
+    first = parts[0]
+    i1 = rollout.object_index(first.name)
+    p1 = interp_at(time, rollout.object_pos[:, :, i1], t2)      # (K, 3)
+    q1 = _quat_at(time, rollout.object_quat[:, :, i1], t2)      # (K, 4)
+    pos_err, ang_err = [], []
+    for part in parts[1:]:
+        i = rollout.object_index(part.name)
+        p = interp_at(time, rollout.object_pos[:, :, i], t2)
+        q = _quat_at(time, rollout.object_quat[:, :, i], t2)
+        rel = rotate(quat_conjugate(q1), p - p1)                 # part i in part 1's frame
+        rel_d = rotate(quat_conjugate(first.quat), part.pos - first.pos)
+        pos_err.append(np.linalg.norm(rel - rel_d, axis=-1))
+        mated = quat_multiply(quat_conjugate(first.quat), part.quat)
+        ang_err.append(quat_angle(mated, quat_multiply(quat_conjugate(q1), q)))
+    return np.stack(pos_err, axis=1), np.stack(ang_err, axis=1)
+
+
+def grip_slip(task: TaskSpec, rollout: Rollout) -> NDArray[np.float64]:
+    """Largest slip of any gripper on the carried object over the transport, m, shape (K,).
+
+    The TCP of every arm that grasps the attitude object, expressed in the
+    object's frame, against where it was at the start of the transport.
+    """
+    att = task.attitude
+    if att is None:
+        raise TaskFileError(f"task {task.name!r} has no [attitude] (no carried object)")
+    time = rollout.time
+    mask = (time >= att.start) & (time <= att.end)
+    oi = rollout.object_index(att.object)
+    p = rollout.object_pos[:, mask, oi]        # (K, G_t, 3)
+    q_inv = quat_conjugate(rollout.object_quat[:, mask, oi])
+    slip = np.zeros(rollout.n_samples)
+    for a in sorted({g.arm for g in task.scene.grasps if g.obj == att.object}):
+        local = rotate(q_inv, rollout.ee_pos[:, mask, a] - p)  # (K, G_t, 3) TCP in the object frame
+        slip = np.maximum(slip, np.linalg.norm(local - local[:, :1], axis=-1).max(axis=1))
+    return slip
 
 
 def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
@@ -150,19 +260,16 @@ def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
     penalty = task.base_penalty * metrics["base_attitude_change_rad"] ** 2  # reaction-aware term
 
     if task.kind == "assembly":
-        pairs = _mating_pairs(task)
-        if pairs:
-            # largest error of any part's position relative to the first part at t2
-            # (two parts: the paper's relative position error; A arms: every mated part)
-            t2 = max(p.time for p in task.targets if p.label == "dock")
-            o1, _, d1 = pairs[0]
-            p1 = interp_at(time, rollout.object_pos[:, :, rollout.object_index(o1)], t2)
-            rel = np.zeros(K)
-            for o2, _, d2 in pairs[1:]:
-                p2 = interp_at(time, rollout.object_pos[:, :, rollout.object_index(o2)], t2)
-                rel = np.maximum(rel, np.linalg.norm((p1 - p2) - (d1 - d2), axis=-1))
-            metrics["part_relative_error_m"] = rel
-        rewards = -task.reward_rate * sq - penalty  # Eq. (34)
+        cost = task.reward_rate * sq  # Eq. (34)
+        if _mating_pairs(task):
+            # the parts themselves at t2: largest error of any part relative to the first
+            pos_err, ang_err = part_errors(task, rollout)
+            metrics["part_relative_error_m"] = pos_err.max(axis=1)
+            metrics["part_relative_angle_rad"] = ang_err.max(axis=1)
+            if task.reward_form == "parts":
+                cost = cost + np.sum(task.part_pos_weight * pos_err**2
+                                     + task.part_angle_weight * ang_err**2, axis=1)
+        rewards = -cost - penalty
     else:
         att = task.attitude
         assert att is not None  # guaranteed by parse_task
@@ -182,10 +289,14 @@ def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
             rel = quat_multiply(quat_conjugate(ee[:, i0]), obj_q[:, i0])  # arm -> board at start
             implied = quat_multiply(ee[:, mask], rel[:, None])
             theta_sq += np.mean(quat_angle(att.quat, implied) ** 2, axis=1)
-        # The board itself: with real contacts it rolls in the grippers when they
-        # are at different heights, which the end-effector attitudes do not show.
-        theta_sq += np.mean(dev**2, axis=1) + metrics["attitude_max_rad"] ** 2
-        expo = att.rate * theta_sq + task.reward_rate * (sq + metrics["goal_error_m"] ** 2)
+        metrics["grip_slip_m"] = grip_slip(task, rollout)
+        if task.reward_form == "eq33":
+            expo = att.rate * theta_sq + task.reward_rate * sq  # Eq. (33)
+        else:
+            # The board itself: with real contacts it rolls in the grippers when they
+            # are at different heights, which the end-effector attitudes do not show.
+            theta_sq += np.mean(dev**2, axis=1) + metrics["attitude_max_rad"] ** 2
+            expo = att.rate * theta_sq + task.reward_rate * (sq + metrics["goal_error_m"] ** 2)
         rewards = np.exp(-expo) - penalty  # Eq. (33)
 
     failed = np.asarray(rollout.failed, dtype=bool)

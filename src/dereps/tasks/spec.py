@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -39,9 +39,28 @@ __all__ = [
     "parse_task",
     "builtin_tasks",
     "KINDS",
+    "REWARD_FORMS",
+    "LEARN_KEYS",
 ]
 
 KINDS = ("assembly", "grasp")
+
+#: Reward forms per task kind; the first is the default (:mod:`dereps.tasks.reward`).
+#: ``eq34``/``eq33`` are the paper's rewards as written; ``parts`` adds the mated
+#: parts' relative pose to Eq. 34, ``board`` adds the board's own attitude and
+#: goal position to Eq. 33.
+REWARD_FORMS: dict[str, tuple[str, ...]] = {"assembly": ("parts", "eq34"), "grasp": ("board", "eq33")}
+
+#: Keys of a task's ``[learn]`` table (learner defaults of that task) and their kinds.
+#: Values are range-checked by :class:`dereps.learn.LearnConfig`, which uses them
+#: unless the caller (the command line) overrides them.
+LEARN_KEYS: dict[str, str] = {
+    "method": "str", "max_updates": "int", "rollouts": "int", "kl_bound": "float",
+    "revisit": "bool", "expand": "bool", "buffer": "bool", "lfd": "bool", "n_basis": "int",
+    "stop_at_threshold": "bool", "expansion_factor": "float", "expansion_threshold": "float",
+    "expansion_window": "int", "buffer_mix": "float", "buffer_capacity": "int",
+    "buffer_decay": "float", "revisit_mode": "str", "cov_floor": "float",
+}
 RIG_LAYOUTS = ("dual_panda", "space")
 
 
@@ -298,6 +317,17 @@ class TaskSpec:
         free-floating rigs), 1/rad^2; 0 disables it.  Set by
         ``[reward] base_attitude_weight`` (or the older ``[task] base_penalty``).
     demonstrator : DemonstratorSpec
+    reward_form : str
+        One of :data:`REWARD_FORMS` for the task's kind (``[reward] form``).
+    part_pos_weight : float
+        ``w_p`` of the ``parts`` reward: weight of the squared relative position
+        error of the mated parts at t2, 1/m^2 (``[reward] part_pos_weight``).
+    part_angle_weight : float
+        ``w_theta`` of the ``parts`` reward: weight of the squared relative
+        angle of the mated parts at t2, 1/rad^2 (``[reward] part_angle_weight``).
+    learn : mapping of str to bool, int, float or str
+        The task's learner defaults (``[learn]``, keys of :data:`LEARN_KEYS`);
+        empty: the library's defaults.
     """
 
     name: str
@@ -313,6 +343,14 @@ class TaskSpec:
     thresholds: Mapping[str, float]
     base_penalty: float
     demonstrator: DemonstratorSpec
+    reward_form: str = ""
+    part_pos_weight: float = 0.0
+    part_angle_weight: float = 0.0
+    learn: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.reward_form:
+            object.__setattr__(self, "reward_form", REWARD_FORMS[self.kind][0])
 
     @property
     def n_arms(self) -> int:
@@ -371,6 +409,29 @@ def _parse_objects(r: _Reader) -> tuple[Any, Any]:
         )
         g.done()
     return objects, grasps
+
+
+#: Lever arm that turns the parts' relative angle into a displacement for the
+#: default ``part_angle_weight`` (``reward_rate * lever**2``): a tilt costs what the
+#: displacement it causes 2 cm from the rotation centre would cost, m.
+_PART_LEVER = 0.02
+
+
+def _parse_learn(r: _Reader) -> dict[str, Any]:
+    """``[learn]``: the task's learner defaults, keys of :data:`LEARN_KEYS`."""
+    out: dict[str, Any] = {}
+    for k in list(r.t):
+        kind = LEARN_KEYS.get(k)
+        if kind is None:
+            raise TaskFileError(f"unknown key {r._key(k)!r}; valid keys are: {', '.join(LEARN_KEYS)}")
+        if kind == "bool":
+            out[k] = r.boolean(k)
+        elif kind == "str":
+            out[k] = r.string(k)
+        else:
+            out[k] = r.number(k, lo=0.0, integer=kind == "int")
+    r.done()
+    return out
 
 
 _SPACE_ONLY = ("floating", "mass", "radius", "inertia", "half_size", "base_quat")
@@ -458,16 +519,21 @@ def parse_task(data: Mapping[str, Any], source: str = "<task>") -> TaskSpec:
         base_penalty = t.number("base_penalty", default=0.0, lo=0.0)
         t.done()
 
-        if "reward" in data:
-            rw = root.table("reward")
-            weight = rw.number("base_attitude_weight", default=0.0, lo=0.0, hi=1e12)
-            rw.done()
-            if weight and base_penalty:
-                raise TaskFileError(
-                    "reward.base_attitude_weight and task.base_penalty set the same weight; "
-                    "give only reward.base_attitude_weight"
-                )
-            base_penalty = weight or base_penalty
+        rw = root.table("reward", None)
+        weight = rw.number("base_attitude_weight", default=0.0, lo=0.0, hi=1e12)
+        if weight and base_penalty:
+            raise TaskFileError(
+                "reward.base_attitude_weight and task.base_penalty set the same weight; "
+                "give only reward.base_attitude_weight"
+            )
+        base_penalty = weight or base_penalty
+        form = rw.string("form", default=REWARD_FORMS[kind][0], choices=REWARD_FORMS[kind])
+        part_weights = (
+            rw.number("part_pos_weight", default=rate, lo=0.0, hi=1e12),
+            rw.number("part_angle_weight", default=rate * _PART_LEVER**2, lo=0.0, hi=1e12),
+        ) if kind == "assembly" else (0.0, 0.0)
+        rw.done()
+        learn = _parse_learn(root.table("learn", None))
 
         rig = _parse_rig(root.table("rig"))
         A = rig.n_arms
@@ -566,7 +632,8 @@ def parse_task(data: Mapping[str, Any], source: str = "<task>") -> TaskSpec:
     except TaskFileError as exc:
         raise TaskFileError(f"{source}: {exc}") from None
     return TaskSpec(name, kind, description, duration, n_steps, rate, rig, scene,
-                    tuple(targets), attitude, thresholds, base_penalty, dem)
+                    tuple(targets), attitude, thresholds, base_penalty, dem, form,
+                    part_weights[0], part_weights[1], learn)
 
 
 def builtin_tasks() -> tuple[str, ...]:
