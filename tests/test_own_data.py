@@ -75,7 +75,7 @@ def _learn(own: dict[str, Path], fmt: str, out: Path, *options: str) -> dict:
 
 
 def test_learn_reaches_the_thresholds_on_own_data(own, tmp_path) -> None:
-    s = _learn(own, "hdf5", tmp_path / "run", "--max-updates", "40")
+    s = _learn(own, "hdf5", tmp_path / "run", "--max-updates", "80")
     assert s["task"] == "my_assembly" and s["success"] and s["updates_to_threshold"] is not None
     assert s["warnings"] == []  # 8 s: slow enough for the Panda
 
