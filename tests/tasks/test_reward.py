@@ -248,3 +248,20 @@ def test_base_metrics() -> None:
     ev = evaluate(task, Rollout(**{**ro.__dict__, "base_quat": bq, "base_pos": bp}))
     assert ev.metrics["base_attitude_change_rad"][0] == pytest.approx(0.01, rel=1e-6)
     assert ev.metrics["base_drift_m"][0] == pytest.approx(0.002)
+
+
+def test_a_capture_whose_panel_was_left_floating_is_not_a_success() -> None:
+    """space_capture4: nothing mates, so the panel's own pose at t2 is thresholded."""
+    task = load_task("space_capture4")
+    assert {"object_error_m", "object_angle_rad"} <= set(task.thresholds)
+    ro = _rollout(task, K=3)
+    pos, quat = ro.object_pos.copy(), ro.object_quat.copy()
+    pi = ro.object_index("panel")
+    pos[1, :, pi] = task.scene.objects[0].pos                          # never captured
+    quat[2, :, pi] = quat_from_axis_angle([0.0, 1.0, 0.0], 0.03)       # captured, turned 30 mrad
+    ev = evaluate(task, _with(ro, object_pos=pos, object_quat=quat))
+    assert ev.metrics["dock_error_m"].max() < 1e-12  # the grippers are all where Eq. 34 wants them
+    assert ev.metrics["object_error_m"][1] > 0.05
+    assert ev.metrics["object_angle_rad"][2] == pytest.approx(0.03, rel=1e-9)
+    assert ev.success.tolist() == [True, False, False]
+    assert ev.rewards[0] == pytest.approx(0.0, abs=1e-12) and ev.rewards[1] < ev.rewards[2] < 0.0

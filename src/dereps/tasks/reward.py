@@ -26,7 +26,10 @@ orientation).  These are the ``part_relative_error_m`` and
 built-in assembly tasks threshold with limits derived from the parts'
 clearance and engagement length (see the task files).  ``w_p`` and
 ``w_theta`` are ``[reward] part_pos_weight`` (1/m^2) and
-``part_angle_weight`` (1/rad^2).
+``part_angle_weight`` (1/rad^2).  With a single carried object (a capture:
+nothing mates) the same terms score that object's own pose at ``t2``
+against the pose its dock targets imply (``object_error_m``,
+``object_angle_rad``, measured for every assembly).
 
 Grasping, ``form = "board"`` (the default: Eq. 33 plus the board terms the task needs)::
 
@@ -85,7 +88,7 @@ from dereps.rotations import (
 from dereps.sim.rollout import Rollout
 from dereps.tasks.spec import TaskSpec
 
-__all__ = ["Evaluation", "evaluate", "metric_names", "interp_at", "part_errors", "grip_slip", "check_thresholds"]
+__all__ = ["Evaluation", "evaluate", "metric_names", "interp_at", "part_errors", "object_errors", "grip_slip", "check_thresholds"]
 
 
 @dataclass(frozen=True)
@@ -121,6 +124,8 @@ def metric_names(task: TaskSpec) -> tuple[str, ...]:
     labels = sorted({p.label for p in task.targets})
     names = [f"{lab}_error_m" for lab in labels]
     names += [f"{p.label}_error_arm{p.arm}_m" for p in task.targets]
+    if task.kind == "assembly" and _docked_objects(task):
+        names += ["object_error_m", "object_angle_rad"]
     if task.kind == "assembly" and _mating_pairs(task):
         names += ["part_relative_error_m", "part_relative_angle_rad"]
     if task.kind == "grasp":
@@ -149,9 +154,18 @@ class _Part:
 def _mating_pairs(task: TaskSpec) -> list[_Part]:
     """The parts that mate, one per distinct object, in grasp order.
 
+    Fewer than two docked objects (:func:`_docked_objects`): nothing to mate
+    (empty list).
+    """
+    parts = _docked_objects(task)
+    return parts if len(parts) >= 2 else []
+
+
+def _docked_objects(task: TaskSpec) -> list[_Part]:
+    """Every object carried to a dock pose, one per distinct object, in grasp order.
+
     An object counts if an arm that grasps it has a dock target; an object
-    held by several arms (a panel) appears once, through its first such
-    arm.  Fewer than two distinct objects: nothing to mate (empty list).
+    held by several arms (a panel) appears once, through its first such arm.
     """
     objs = {o.name: o for o in task.scene.objects}
     out: list[_Part] = []
@@ -163,7 +177,7 @@ def _mating_pairs(task: TaskSpec) -> list[_Part]:
             o = objs[g.obj]
             # Object pose at docking if its attitude is kept: p_obj = x_tcp - R(q0) point
             out.append(_Part(g.obj, dock[0].pos - rotate(o.quat, g.point), np.asarray(o.quat, float)))
-    return out if len(out) >= 2 else []
+    return out
 
 
 def _quat_at(time: NDArray[np.float64], q: NDArray[np.float64], t: float) -> NDArray[np.float64]:
@@ -214,6 +228,28 @@ def part_errors(task: TaskSpec, rollout: Rollout) -> tuple[NDArray[np.float64], 
     return np.stack(pos_err, axis=1), np.stack(ang_err, axis=1)
 
 
+def object_errors(task: TaskSpec, rollout: Rollout) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Position and angle errors of every docked object at t2 against the pose its dock targets imply.
+
+    Returns
+    -------
+    pos_err, angle_err : ndarray, shape (K, P)
+        ``||p_i(t2) - d_i||`` (m) and the geodesic angle between ``q_i(t2)``
+        and the object's initial attitude (rad), for the ``P`` docked objects.
+    """
+    parts = _docked_objects(task)
+    if not parts:
+        raise TaskFileError(f"task {task.name!r} carries no object to a dock target")
+    time = rollout.time
+    t2 = max(p.time for p in task.targets if p.label == "dock")
+    pos_err, ang_err = [], []
+    for part in parts:
+        i = rollout.object_index(part.name)
+        pos_err.append(np.linalg.norm(interp_at(time, rollout.object_pos[:, :, i], t2) - part.pos, axis=-1))
+        ang_err.append(quat_angle(part.quat, _quat_at(time, rollout.object_quat[:, :, i], t2)))
+    return np.stack(pos_err, axis=1), np.stack(ang_err, axis=1)
+
+
 def grip_slip(task: TaskSpec, rollout: Rollout) -> NDArray[np.float64]:
     """Largest slip of any gripper on the carried object over the transport, m, shape (K,).
 
@@ -261,6 +297,14 @@ def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
 
     if task.kind == "assembly":
         cost = task.reward_rate * sq  # Eq. (34)
+        if _docked_objects(task):
+            obj_pos, obj_ang = object_errors(task, rollout)
+            metrics["object_error_m"] = obj_pos.max(axis=1)
+            metrics["object_angle_rad"] = obj_ang.max(axis=1)
+            if task.reward_form == "parts" and not _mating_pairs(task):
+                # one carried object (a capture): its own pose is what must be right
+                cost = cost + np.sum(task.part_pos_weight * obj_pos**2
+                                     + task.part_angle_weight * obj_ang**2, axis=1)
         if _mating_pairs(task):
             # the parts themselves at t2: largest error of any part relative to the first
             pos_err, ang_err = part_errors(task, rollout)
