@@ -1,7 +1,9 @@
 """Learning efficiency and cost per update vs the number of arms (2, 3, 4 Pandas).
 
-Tasks, one per arm count (all ``kind = "assembly"``: Eq. 34 over every arm's
-grip point at t1 and docking point at t2, thresholds grip 2 mm, dock 1 mm):
+Tasks, one per arm count (all ``kind = "assembly"``: each task file's reward
+and success criteria, the grippers at their grip and docking points and the
+parts mated, or the captured panel at its berthing pose; see
+``docs/results/criteria.md``):
 
 ====  ===================  ==============================================
 arms  task                 what the arms do
