@@ -46,7 +46,8 @@ import numpy as np
 
 from dereps.checkpoint import atomic_write_text
 from dereps.errors import BackendError, ConfigError, UnknownNameError
-from dereps.learn import METHODS, LearnConfig, build_skill, config_for_method, learn, shape_metrics
+from dereps.learn import METHODS, LearnConfig, build_skill, config_for_method, learn
+from dereps.skill import shape_metrics
 
 __all__ = ["BENCH_METHODS", "BenchConfig", "run_one", "run_bench", "summarise", "aggregate"]
 
@@ -251,14 +252,14 @@ def _run_condition(common: dict[str, Any]) -> dict[str, Any]:
 
 
 def _run_dapg(common: dict[str, Any]) -> dict[str, Any]:
-    """DAPG (:mod:`dereps.search.dapg`, released-code defaults) on the step-based task.
+    """DAPG (:mod:`dereps.baselines.dapg`, released-code defaults) on the step-based task.
 
     ``rollouts`` episodes per update (K, as REPS) and at most ``max_updates``
     updates, stopping at the first mean-action episode that meets the
     thresholds (as the REPS runs of the benchmark do).  ``kl_bound`` does not
     apply (DAPG's step is its normalised NPG step size).
     """
-    from dereps.search.dapg import run_dapg
+    from dereps.baselines.dapg import run_dapg
     from dereps.tasks.spec import load_task
 
     if common["backend"] != "kinematic":

@@ -55,7 +55,7 @@ from dereps.errors import (
 )
 from dereps.promp import GaussianBasis, ProMP
 from dereps.search import REPS, BufferConfig, ExpandedSearch, Gaussian, Optimizer, REPSConfig
-from dereps.skill import Skill, broad_prior, synthesize_demos
+from dereps.skill import Skill, broad_prior, shape_metrics, synthesize_demos
 from dereps.tasks.reward import Evaluation, check_thresholds, metric_names
 from dereps.tasks.spec import TaskSpec, load_task
 
@@ -945,28 +945,6 @@ def _write_outputs(out: Path, config: LearnConfig, skill: Skill, demo_promp: Pro
     summary["config"] = config.to_json()
     # Last: a summary.json means every other output of the run is complete.
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
-
-
-def shape_metrics(demo_promp: ProMP, skill: Skill, weights: np.ndarray) -> dict[str, float]:
-    """How much the learned mean keeps the demonstrations' shape.
-
-    ``mahalanobis``: distance of the learned mean weights under the
-    demonstrations' ProMP.  ``shape_distance_m``: RMS distance between the
-    learned and the demonstration-mean position trajectories after removing
-    each arm's mean offset (the task offset), m.
-    """
-    z = skill.phases
-    learned, _ = demo_promp.trajectories(weights, z)
-    demo_mean, _ = demo_promp.mean_trajectory(z)
-    pos_idx = list(demo_promp.layout.groups["pos"])
-    a = learned[:, pos_idx].reshape(len(z), -1, 3)
-    b = demo_mean[:, pos_idx].reshape(len(z), -1, 3)
-    a = a - a.mean(axis=0)
-    b = b - b.mean(axis=0)
-    return {
-        "mahalanobis": float(demo_promp.mahalanobis(weights)),
-        "shape_distance_m": float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=-1)))),
-    }
 
 
 class _Progress:

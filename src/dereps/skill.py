@@ -21,11 +21,12 @@ from dereps.demos.demonstration import Demonstration
 from dereps.errors import InvalidInputError
 from dereps.layout import dofs_to_poses, pose_layout
 from dereps.promp import GaussianBasis, ProMP, ViaPoint
+from dereps.sim.backend import Backend
 from dereps.sim.rollout import PoseCommand, Rollout
 from dereps.tasks.reward import Evaluation, evaluate
 from dereps.tasks.spec import TaskSpec
 
-__all__ = ["Skill", "synthesize_demos", "condition_on_task", "broad_prior"]
+__all__ = ["Skill", "synthesize_demos", "condition_on_task", "broad_prior", "shape_metrics"]
 
 
 @dataclass(frozen=True)
@@ -37,12 +38,13 @@ class Skill:
     task : TaskSpec
     promp : ProMP
         Provides the basis, layout and the reproduction ``Psi Omega``.
-    backend : dereps.sim.backend.Backend
+    backend : dereps.sim.backend.Backend or None
+        None for a skill that only commands (no :meth:`rollout`).
     """
 
     task: TaskSpec
     promp: ProMP
-    backend: object
+    backend: Backend | None
 
     @property
     def phases(self) -> NDArray[np.float64]:
@@ -59,8 +61,16 @@ class Skill:
         return PoseCommand(time=self.task.time, pos=pos, quat=quat)
 
     def rollout(self, weights: ArrayLike) -> Rollout:
-        """Execute weight vectors ``(K, D)`` on the backend."""
-        return self.backend.execute(self.command(weights))  # type: ignore[attr-defined]
+        """Execute weight vectors ``(K, D)`` on the backend.
+
+        Raises
+        ------
+        InvalidInputError
+            The skill has no backend.
+        """
+        if self.backend is None:
+            raise InvalidInputError("this skill has no backend to execute weights on")
+        return self.backend.execute(self.command(weights))
 
     def evaluate(self, weights: ArrayLike) -> tuple[Evaluation, Rollout]:
         """Rewards, metrics and success of weight vectors ``(K, D)``, and their rollout."""
@@ -131,3 +141,25 @@ def broad_prior(
     std = np.tile(np.r_[np.full(3, pos_std), np.full(4, quat_std)], A)
     return ProMP.from_constant(values, std, basis=GaussianBasis(n_basis),
                                layout=pose_layout(A), duration=task.duration)
+
+
+def shape_metrics(demo_promp: ProMP, skill: Skill, weights: np.ndarray) -> dict[str, float]:
+    """How much the learned mean keeps the demonstrations' shape.
+
+    ``mahalanobis``: distance of the learned mean weights under the
+    demonstrations' ProMP.  ``shape_distance_m``: RMS distance between the
+    learned and the demonstration-mean position trajectories after removing
+    each arm's mean offset (the task offset), m.
+    """
+    z = skill.phases
+    learned, _ = demo_promp.trajectories(weights, z)
+    demo_mean, _ = demo_promp.mean_trajectory(z)
+    pos_idx = list(demo_promp.layout.groups["pos"])
+    a = learned[:, pos_idx].reshape(len(z), -1, 3)
+    b = demo_mean[:, pos_idx].reshape(len(z), -1, 3)
+    a = a - a.mean(axis=0)
+    b = b - b.mean(axis=0)
+    return {
+        "mahalanobis": float(demo_promp.mahalanobis(weights)),
+        "shape_distance_m": float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=-1)))),
+    }

@@ -77,7 +77,7 @@ from dereps.rotations import (
     quat_to_matrix,
     rotate,
 )
-from dereps.sim.backend import validate_command
+from dereps.sim.command import validate_command
 from dereps.sim.rollout import PoseCommand, Rollout
 from dereps.sim.scene import Scene
 
@@ -248,7 +248,7 @@ class KinematicBackend:
         Raises
         ------
         InvalidInputError
-            Malformed command (see :func:`dereps.sim.backend.validate_command`).
+            Malformed command (see :func:`dereps.sim.command.validate_command`).
         """
         wall0 = _time.perf_counter()
         validate_command(command, self.rig.n_arms)
@@ -391,7 +391,7 @@ def held_pose(
 
     Shapes as in :func:`fit_rigid_grasp`; rows without a grip get garbage.
     Used by :class:`KinematicBackend` and the step-based
-    :class:`~dereps.tasks.stepper.TaskStepper`, so both hold objects alike.
+    :class:`~dereps.sim.stepper.TaskStepper`, so both hold objects alike.
     """
     w = gripping / np.maximum(gripping.sum(axis=1, keepdims=True), 1)  # (k, A) equal weights
     first = np.argmax(gripping, axis=1)  # first gripping arm
@@ -491,7 +491,7 @@ def track_interval(
     The reference moves linearly from ``r_prev`` to ``r_next`` over
     ``substeps`` integration steps of ``h = dt / substeps``; each is the
     rate-limited first-order lag.  :meth:`KinematicBackend.track` chains this
-    over its grid and :class:`dereps.tasks.stepper.TaskStepper` calls it once
+    over its grid and :class:`dereps.sim.stepper.TaskStepper` calls it once
     per control step, so both run the same arithmetic to the last bit.
 
     Parameters

@@ -1,9 +1,10 @@
-"""Tasks: specifications (TOML), rewards, and step-based execution.
+"""Tasks: specifications (TOML), rewards, metrics and success.
 
-:mod:`dereps.tasks.spec` (task files), :mod:`dereps.tasks.reward` (rewards,
-metrics, success), :mod:`dereps.tasks.stepper` (one control step at a time
-on the kinematic model) and :mod:`dereps.tasks.envs` (Gymnasium
-environments; importing it registers ``dereps/DualArmAssembly-v0`` and
-``dereps/DualArmGrasp-v0``).  Nothing is imported here, so that the package
-does not need Gymnasium unless the environments are used.
+:mod:`dereps.tasks.spec` (task files) and :mod:`dereps.tasks.reward`
+(rewards, metrics, success).  A task is data plus pure functions of a
+:class:`~dereps.sim.rollout.Rollout`; the step-based stepper lives in
+:mod:`dereps.sim.stepper` and the Gymnasium environments in
+:mod:`dereps.envs` (the old module paths ``dereps.tasks.stepper`` and
+``dereps.tasks.envs`` still work, with a DeprecationWarning).  Nothing is
+imported here.
 """

@@ -65,6 +65,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from dereps.errors import BackendError, ConfigError, InvalidInputError, UnknownNameError
 from dereps.rotations import quat_conjugate, quat_multiply, quat_normalize, rotate
+from dereps.sim.command import validate_command
 from dereps.sim.mujoco.scene import (
     ASSET_JOINT_OFFSET,
     FINGER_OPEN,
@@ -136,8 +137,6 @@ class BackendConfig:
 
 def _check_command(command: Any, n_arms: int) -> tuple[NDArray, NDArray, NDArray]:
     """Validate a PoseCommand; returns (time, pos, quat) as float arrays."""
-    from dereps.sim.backend import validate_command
-
     validate_command(command, n_arms)
     if not isinstance(command, PoseCommand):
         raise InvalidInputError(f"command must be a PoseCommand, got {type(command).__name__}")

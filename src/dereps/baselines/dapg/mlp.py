@@ -8,7 +8,7 @@
 
 with all parameters in one flat vector (layer by layer, each ``W_i`` of
 shape (n_{i-1}, n_i) row-major, then ``b_i``), so an optimiser sees a single
-array.  Three derivatives, all exact (``tests/search/test_mlp.py`` checks
+array.  Three derivatives, all exact (``tests/baselines/dapg/test_mlp.py`` checks
 them against central finite differences):
 
 * :meth:`MLP.vjp` -- reverse mode, ``(dy (B, n_out)) -> d(sum dy . y)/dtheta``

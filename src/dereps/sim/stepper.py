@@ -68,7 +68,7 @@ Agreement with the episodic backend
 Executing a commanded trajectory as increments (:func:`pose_increments`)
 reproduces ``KinematicBackend.execute`` of that trajectory to rounding
 (about 1e-14 m on the demonstrations of the built-in tasks;
-``tests/tasks/test_envs.py`` checks 1e-9 m and 1e-9 relative reward): the
+``tests/sim/test_stepper.py`` checks 1e-9 m and 1e-9 relative reward): the
 joint tracking is the same arithmetic, and the IK repeats the trajectory
 IK's iterations per step (same warm start, same regular iterations, the
 extra iterations for the rows beyond 0.1 of the tolerances).  The one
@@ -89,7 +89,7 @@ import inspect
 import time as _time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -116,10 +116,11 @@ from dereps.sim.kinematic import (
     track_interval,
 )
 from dereps.sim.rollout import Rollout
-from dereps.tasks.spec import TaskSpec
+from dereps.sim.scene import Scene
 
 __all__ = [
     "TaskStepper",
+    "SteppedTask",
     "ObservationLayout",
     "POS_BOUND",
     "ROT_BOUND",
@@ -132,6 +133,44 @@ __all__ = [
 POS_BOUND = 0.05
 #: Default bound of each rotation-vector component of an action, rad per control step.
 ROT_BOUND = 0.25
+
+
+# --------------------------------------------------------------------------- the task seen from here
+
+
+class _RigSource(Protocol):
+    def build(self) -> Rig: ...
+
+
+@runtime_checkable
+class SteppedTask(Protocol):
+    """What the stepper reads of a task; :class:`dereps.tasks.spec.TaskSpec` is one.
+
+    A structural protocol, so the simulation floor does not import the task
+    floor above it.
+    """
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def duration(self) -> float:
+        """Length of an episode, s."""
+        ...
+
+    @property
+    def time(self) -> NDArray[np.float64]:
+        """Command time grid ``(G,)``, s."""
+        ...
+
+    @property
+    def n_arms(self) -> int: ...
+
+    @property
+    def rig(self) -> _RigSource: ...
+
+    @property
+    def scene(self) -> Scene: ...
 
 
 # --------------------------------------------------------------------------- helpers
@@ -160,7 +199,7 @@ def apply_increment(
 
 
 def demo_poses_on_grid(
-    task: TaskSpec, demos: Sequence[Any]
+    task: SteppedTask, demos: Sequence[Any]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Demonstrations resampled to the task's time grid by phase.
 
@@ -270,7 +309,8 @@ class TaskStepper:
 
     Parameters
     ----------
-    task : TaskSpec
+    task : SteppedTask
+        Usually a :class:`dereps.tasks.spec.TaskSpec`.
     backend : KinematicBackend, optional
         Source of the rig, scene, ``tau``, ``substeps`` and ``ik_options``
         (default: a ``KinematicBackend`` of the task with its defaults).
@@ -296,15 +336,18 @@ class TaskStepper:
 
     def __init__(
         self,
-        task: TaskSpec,
+        task: SteppedTask,
         *,
         backend: KinematicBackend | None = None,
         pos_bound: float = POS_BOUND,
         rot_bound: float = ROT_BOUND,
         ik_extra: int | None = None,
     ) -> None:
-        if not isinstance(task, TaskSpec):
-            raise ConfigError(f"task must be a TaskSpec, got {type(task).__name__}")
+        if not isinstance(task, SteppedTask):
+            raise ConfigError(
+                f"task must be a TaskSpec (name, duration, time, n_arms, rig, scene), "
+                f"got {type(task).__name__}"
+            )
         if backend is None:
             backend = KinematicBackend(task.rig.build(), task.scene)
         if not isinstance(backend, KinematicBackend):

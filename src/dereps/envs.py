@@ -2,7 +2,7 @@
 
 Step-based environments (:class:`DualArmAssembly`, :class:`DualArmGrasp`,
 generally :class:`DualArmTaskEnv`) run one episode of a task on the
-kinematic execution model through :class:`dereps.tasks.stepper.TaskStepper`;
+kinematic execution model through :class:`dereps.sim.stepper.TaskStepper`;
 :class:`EpisodicProMPEnv` is the paper's episodic view (one action = one
 ProMP weight vector = one whole rollout).
 
@@ -23,7 +23,7 @@ Action
     increment ``[dx, dy, dz, rx, ry, rz]`` of this control step in the
     world frame -- translation in m (``b = pos_bound``, default 0.05 m), rotation
     vector in rad (``b = rot_bound``, default 0.25 rad).  Out-of-range
-    components are clipped (see :mod:`dereps.tasks.stepper`).
+    components are clipped (see :mod:`dereps.sim.stepper`).
 Observation
     ``Box(float32)`` of size ``ObservationLayout(A, O).size`` (61 for
     assembly, 52 for grasp), in this order: joint angles ``7 A`` (rad),
@@ -54,8 +54,9 @@ Errors
     options, and stepping a finished episode (call ``reset``).
 
 Registration
-    Importing this module registers the ids; ``gym.make("dereps.tasks.envs:
-    dereps/DualArmAssembly-v0")`` imports it first.  Gymnasium 1.x no
+    Importing this module registers the ids; ``gym.make("dereps.envs:
+    dereps/DualArmAssembly-v0")`` imports it first (the older module path
+    ``dereps.tasks.envs`` still works, with a DeprecationWarning).  Gymnasium 1.x no
     longer loads ``gymnasium.envs`` entry points of installed packages, so
     the package declares none.  The ids are registered without
     ``max_episode_steps``: the environments end their episodes themselves
@@ -79,9 +80,9 @@ from numpy.typing import NDArray
 from dereps.errors import ConfigError, InvalidInputError
 from dereps.sim.kinematic import KinematicBackend
 from dereps.sim.rollout import Rollout
+from dereps.sim.stepper import POS_BOUND, ROT_BOUND, TaskStepper
 from dereps.tasks.reward import Evaluation, evaluate
 from dereps.tasks.spec import TaskSpec, load_task
-from dereps.tasks.stepper import POS_BOUND, ROT_BOUND, TaskStepper
 
 __all__ = [
     "DualArmTaskEnv",
@@ -94,8 +95,8 @@ __all__ = [
 
 #: Registered environment ids and their entry points.
 ENV_IDS: dict[str, str] = {
-    "dereps/DualArmAssembly-v0": "dereps.tasks.envs:DualArmAssembly",
-    "dereps/DualArmGrasp-v0": "dereps.tasks.envs:DualArmGrasp",
+    "dereps/DualArmAssembly-v0": "dereps.envs:DualArmAssembly",
+    "dereps/DualArmGrasp-v0": "dereps.envs:DualArmGrasp",
 }
 
 

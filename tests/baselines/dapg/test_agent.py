@@ -1,4 +1,4 @@
-"""Tests of the DAPG baseline (dereps.search.dapg).
+"""Tests of the DAPG baseline (dereps.baselines.dapg).
 
 The numerics (CG, Fisher-vector products, GAE, the normalised step) are
 checked against explicit computations on small problems; the agent on a
@@ -14,9 +14,7 @@ import json
 import numpy as np
 import pytest
 
-from dereps.bench import run_one, summarise
-from dereps.errors import ConfigError, InvalidInputError
-from dereps.search.dapg import (
+from dereps.baselines.dapg import (
     DAPG,
     DAPGConfig,
     DAPGResult,
@@ -26,6 +24,8 @@ from dereps.search.dapg import (
     gae,
     run_dapg,
 )
+from dereps.bench import run_one, summarise
+from dereps.errors import ConfigError, InvalidInputError
 from dereps.skill import synthesize_demos
 from dereps.tasks.reward import evaluate, metric_names
 from dereps.tasks.spec import load_task

@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+from dereps.envs import ENV_IDS, DualArmAssembly, DualArmGrasp, EpisodicProMPEnv
 from dereps.errors import ConfigError, InvalidInputError
 from dereps.learn import LearnConfig, build_skill
 from dereps.rotations import quat_exp, quat_multiply
 from dereps.sim.rollout import PoseCommand
-from dereps.tasks.envs import ENV_IDS, DualArmAssembly, DualArmGrasp, EpisodicProMPEnv
+from dereps.sim.stepper import TaskStepper, apply_increment, pose_increments
 from dereps.tasks.reward import evaluate
 from dereps.tasks.spec import load_task
-from dereps.tasks.stepper import TaskStepper, apply_increment, pose_increments
 
 
 def _smooth_increments(rng: np.random.Generator, G: int, A: int = 2) -> np.ndarray:
@@ -50,7 +50,7 @@ def test_ids_are_registered_on_import() -> None:
     assert isinstance(env.unwrapped, DualArmGrasp)
     env.close()
     # "module:id" imports the module first (gymnasium 1.x has no plugin entry points)
-    env = gym.make("dereps.tasks.envs:dereps/DualArmAssembly-v0")
+    env = gym.make("dereps.envs:dereps/DualArmAssembly-v0")
     assert isinstance(env.unwrapped, DualArmAssembly)
     env.close()
 

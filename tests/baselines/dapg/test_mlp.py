@@ -1,12 +1,12 @@
-"""Tests of the numpy MLP and Adam (dereps.search.mlp): exact derivatives, torch-like Adam."""
+"""Tests of the numpy MLP and Adam (dereps.baselines.dapg.mlp): exact derivatives, torch-like Adam."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from dereps.baselines.dapg.mlp import MLP, Adam
 from dereps.errors import ConfigError, InvalidInputError
-from dereps.search.mlp import MLP, Adam
 
 
 def _net(activation: str, seed: int, sizes=(4, 6, 5, 3)) -> MLP:
