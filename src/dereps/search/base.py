@@ -13,7 +13,7 @@ all satisfy it, so a learning loop can drive any of them::
         opt.tell_mean(reward_of(opt.mean))        # test the new mean
 
 Every optimiser returns the same record,
-:class:`~dereps.search.reps.UpdateDiagnostics`, from :meth:`Optimizer.tell`.
+:class:`UpdateDiagnostics`, from :meth:`Optimizer.tell`.
 Fields that do not apply to a method hold NaN (floats) or their neutral
 value, as follows.
 
@@ -37,6 +37,8 @@ field           REPS                CMAES                       PROMPT
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -44,9 +46,99 @@ from numpy.typing import ArrayLike, NDArray
 
 from dereps.errors import InvalidInputError, NonFiniteRewardError
 from dereps.search.gaussian import Gaussian
-from dereps.search.reps import UpdateDiagnostics
 
-__all__ = ["Optimizer", "validate_batch", "check_mean_reward"]
+__all__ = ["Optimizer", "UpdateDiagnostics", "NoRevisiting", "validate_batch", "check_mean_reward"]
+
+
+@dataclass(frozen=True)
+class UpdateDiagnostics:
+    """What one update of an optimiser did (every optimiser's :meth:`Optimizer.tell` returns one).
+
+    The module docstring's table says what each field holds for each
+    optimiser; fields that do not apply hold NaN or their neutral value.
+
+    Attributes
+    ----------
+    update : int
+        1-based index of the update.
+    eta : float
+        REPS: ``eta*`` on standardised rewards.
+    kl : float
+        REPS: realised sample KL ``sum m log(K m)`` (nats), at most ``kl_bound``.
+    ess : float
+        Effective sample size (REPS: ``1 / sum m^2``; CMA-ES: ``mu_eff``).
+    entropy : float
+        Entropy of the new search distribution (nats).
+    min_eig : float
+        Smallest eigenvalue of the new covariance.
+    reward_mean : float
+        Mean of the sample rewards.
+    reward_ci95 : float
+        Half width of the 95 % confidence interval of the sample mean.
+    reward_max : float
+        Best sample reward.
+    alpha : float
+        Expansion factor applied (1 when not expanding).
+    expanded : bool
+        Whether expanded search was active.
+    buffer_size : int
+        Vectors in the experience buffer's union.
+    accepted : bool or None
+        Revisiting's verdict once :meth:`Optimizer.tell_mean` was called; None before.
+    mean_reward : float
+        Reward of the (accepted) mean after the update; NaN before ``tell_mean``.
+    """
+
+    update: int
+    eta: float
+    kl: float
+    ess: float
+    entropy: float
+    min_eig: float
+    reward_mean: float
+    reward_ci95: float
+    reward_max: float
+    alpha: float
+    expanded: bool
+    buffer_size: int
+    accepted: bool | None = None
+    mean_reward: float = float("nan")
+
+    @classmethod
+    def of_samples(
+        cls,
+        update: int,
+        rewards: NDArray[np.float64],
+        *,
+        entropy: float,
+        min_eig: float,
+        eta: float = float("nan"),
+        kl: float = float("nan"),
+        ess: float = float("nan"),
+        alpha: float = 1.0,
+        expanded: bool = False,
+        buffer_size: int = 0,
+    ) -> UpdateDiagnostics:
+        """The record of update ``update`` from its sample rewards ``(K,)``, ``K >= 2``.
+
+        The ``reward_*`` fields are computed here, the same way for every
+        optimiser; the defaults are the neutral values of an optimiser
+        without a dual, expansion or buffer.
+        """
+        return cls(
+            update=update,
+            eta=eta,
+            kl=kl,
+            ess=ess,
+            entropy=entropy,
+            min_eig=min_eig,
+            reward_mean=float(rewards.mean()),
+            reward_ci95=float(1.96 * rewards.std(ddof=1) / np.sqrt(rewards.size)),
+            reward_max=float(rewards.max()),
+            alpha=alpha,
+            expanded=expanded,
+            buffer_size=buffer_size,
+        )
 
 
 @runtime_checkable
@@ -196,3 +288,36 @@ def check_mean_reward(reward: float) -> float:
     if not np.isfinite(r):
         raise NonFiniteRewardError([0], f"reward of the mean is not finite ({r})")
     return r
+
+
+class NoRevisiting:
+    """:meth:`Optimizer.tell_mean` of the optimisers without revisiting (CMA-ES, PROMPT).
+
+    The reward of the mean is recorded (and completes the latest
+    :class:`UpdateDiagnostics`), and every update is kept.  A class using it
+    keeps ``_mean_rewards`` (a list) and ``last_diagnostics``.
+    """
+
+    _mean_rewards: list[float]
+    last_diagnostics: UpdateDiagnostics | None
+
+    def tell_mean(self, reward: float) -> bool:
+        """Record the reward of a rollout of the mean; it does not change the search.
+
+        Returns
+        -------
+        bool
+            Always True (no revisiting).
+
+        Raises
+        ------
+        NonFiniteRewardError
+            If ``reward`` is NaN or inf.
+        """
+        r = check_mean_reward(reward)
+        self._mean_rewards.append(r)
+        if self.last_diagnostics is not None and self.last_diagnostics.accepted is None:
+            self.last_diagnostics = dataclasses.replace(
+                self.last_diagnostics, accepted=True, mean_reward=r
+            )
+        return True

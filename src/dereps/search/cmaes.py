@@ -91,7 +91,6 @@ Interface deviations from REPS
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -100,9 +99,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dereps.errors import CheckpointError, ConfigError, InvalidInputError
-from dereps.search.base import check_mean_reward, validate_batch
+from dereps.search.base import NoRevisiting, UpdateDiagnostics, validate_batch
 from dereps.search.gaussian import Gaussian, robust_cholesky
-from dereps.search.reps import UpdateDiagnostics
 
 __all__ = ["CMAESConfig", "CMAES"]
 
@@ -170,7 +168,7 @@ def _import_cma() -> Any:
     return cma
 
 
-class CMAES:
+class CMAES(NoRevisiting):
     """CMA-ES (pycma) in the prior-whitened weight space, as an ask/tell optimiser.
 
     Parameters
@@ -350,38 +348,15 @@ class CMAES:
         self._dist = None
         self._mean = None
         new = self.distribution
-        diag = UpdateDiagnostics(
-            update=self.updates,
-            eta=float("nan"),
-            kl=float("nan"),
-            ess=float(self._es.sp.weights.mueff),
+        diag = UpdateDiagnostics.of_samples(
+            self.updates,
+            R,
             entropy=new.entropy(),
             min_eig=new.min_eigenvalue(exact=self.config.exact_min_eig),
-            reward_mean=float(R.mean()),
-            reward_ci95=float(1.96 * R.std(ddof=1) / np.sqrt(R.size)),
-            reward_max=float(R.max()),
-            alpha=1.0,
-            expanded=False,
-            buffer_size=0,
+            ess=float(self._es.sp.weights.mueff),
         )
         self.last_diagnostics = diag
         return diag
-
-    def tell_mean(self, reward: float) -> bool:
-        """Record the reward of a rollout of :attr:`mean`; CMA-ES does not use it.
-
-        Returns
-        -------
-        bool
-            Always True (no revisiting).
-        """
-        r = check_mean_reward(reward)
-        self._mean_rewards.append(r)
-        if self.last_diagnostics is not None and self.last_diagnostics.accepted is None:
-            self.last_diagnostics = dataclasses.replace(
-                self.last_diagnostics, accepted=True, mean_reward=r
-            )
-        return True
 
     # ------------------------------------------------------------ checkpoint
     def _fingerprint(self) -> NDArray[np.float64]:

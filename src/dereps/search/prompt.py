@@ -85,7 +85,6 @@ computed once).
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -93,9 +92,8 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import linalg, stats
 
 from dereps.errors import CheckpointError, ConfigError, InvalidInputError
-from dereps.search.base import check_mean_reward, validate_batch
+from dereps.search.base import NoRevisiting, UpdateDiagnostics, validate_batch
 from dereps.search.gaussian import Gaussian
-from dereps.search.reps import UpdateDiagnostics
 
 __all__ = ["PROMPTConfig", "PROMPT", "standardise_rewards"]
 
@@ -205,7 +203,7 @@ def standardise_rewards(rewards: ArrayLike, how: str = "rank") -> NDArray[np.flo
     )
 
 
-class PROMPT:
+class PROMPT(NoRevisiting):
     """Re-implementation of PROMPT as an ask/tell optimiser (see the module docstring).
 
     Parameters
@@ -332,38 +330,14 @@ class PROMPT:
         new = self.distribution
         if self._prior_min_eig is None:
             self._prior_min_eig = self._prior.min_eigenvalue(exact=False)
-        diag = UpdateDiagnostics(
-            update=t,
-            eta=float("nan"),
-            kl=float("nan"),
-            ess=float("nan"),
+        diag = UpdateDiagnostics.of_samples(
+            t,
+            R,
             entropy=new.entropy(),
             min_eig=self._sigma**2 * self._prior_min_eig,
-            reward_mean=float(R.mean()),
-            reward_ci95=float(1.96 * R.std(ddof=1) / np.sqrt(R.size)),
-            reward_max=float(R.max()),
-            alpha=1.0,
-            expanded=False,
-            buffer_size=0,
         )
         self.last_diagnostics = diag
         return diag
-
-    def tell_mean(self, reward: float) -> bool:
-        """Record the reward of a rollout of :attr:`mean` (no revisiting).
-
-        Returns
-        -------
-        bool
-            Always True.
-        """
-        r = check_mean_reward(reward)
-        self._mean_rewards.append(r)
-        if self.last_diagnostics is not None and self.last_diagnostics.accepted is None:
-            self.last_diagnostics = dataclasses.replace(
-                self.last_diagnostics, accepted=True, mean_reward=r
-            )
-        return True
 
     # ------------------------------------------------------------ checkpoint
     def get_state(self) -> dict[str, NDArray[np.float64]]:

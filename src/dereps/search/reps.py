@@ -24,6 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import optimize
 
 from dereps.errors import ConfigError, InvalidInputError, NonFiniteRewardError, UnknownNameError
+from dereps.search.base import UpdateDiagnostics
 from dereps.search.gaussian import Gaussian, robust_cholesky
 from dereps.search.mechanisms import (
     BufferConfig,
@@ -205,58 +206,6 @@ class REPSConfig:
         return cls(**base)  # type: ignore[arg-type]
 
 
-@dataclass(frozen=True)
-class UpdateDiagnostics:
-    """What one REPS update did.
-
-    Attributes
-    ----------
-    update : int
-        1-based index of the update.
-    eta : float
-        ``eta*`` on standardised rewards.
-    kl : float
-        Realised sample KL ``sum m log(K m)`` (nats), at most ``kl_bound``.
-    ess : float
-        Effective sample size ``1 / sum m^2``.
-    entropy : float
-        Entropy of the new search distribution (nats).
-    min_eig : float
-        Smallest eigenvalue of the new covariance.
-    reward_mean : float
-        Mean of the sample rewards.
-    reward_ci95 : float
-        Half width of the 95 % confidence interval of the sample mean.
-    reward_max : float
-        Best sample reward.
-    alpha : float
-        Expansion factor applied (1 when not expanding).
-    expanded : bool
-        Whether expanded search was active.
-    buffer_size : int
-        Vectors in the experience buffer's union.
-    accepted : bool or None
-        Revisiting's verdict once :meth:`REPS.tell_mean` was called; None before.
-    mean_reward : float
-        Reward of the (accepted) mean after the update; NaN before ``tell_mean``.
-    """
-
-    update: int
-    eta: float
-    kl: float
-    ess: float
-    entropy: float
-    min_eig: float
-    reward_mean: float
-    reward_ci95: float
-    reward_max: float
-    alpha: float
-    expanded: bool
-    buffer_size: int
-    accepted: bool | None = None
-    mean_reward: float = float("nan")
-
-
 class REPS:
     """Episodic REPS over a Gaussian of weights, with the three mechanisms.
 
@@ -390,16 +339,14 @@ class REPS:
         self._pending = True
         self._eta = eta
         self._updates += 1
-        diag = UpdateDiagnostics(
-            update=self._updates,
+        diag = UpdateDiagnostics.of_samples(
+            self._updates,
+            R,
+            entropy=new.entropy(),
+            min_eig=new.min_eigenvalue(exact=self.config.exact_min_eig),
             eta=eta,
             kl=kl,
             ess=float(1.0 / (m @ m)),
-            entropy=new.entropy(),
-            min_eig=new.min_eigenvalue(exact=self.config.exact_min_eig),
-            reward_mean=float(R.mean()),
-            reward_ci95=float(1.96 * R.std(ddof=1) / np.sqrt(R.size)),
-            reward_max=float(R.max()),
             alpha=alpha,
             expanded=expanded,
             buffer_size=buffer_size,
