@@ -393,16 +393,24 @@ def test_run_files_stay_inside_the_benchmark_directory(tmp_path: Path) -> None:
         _run_path(tmp_path, "reps", -1)
 
 
-def test_an_unreachable_ray_cluster_is_reported_and_nothing_written(tmp_path: Path, monkeypatch) -> None:
-    import dereps.bench as B
+def test_an_unreachable_ray_cluster_is_reported_and_nothing_written(tmp_path: Path) -> None:
+    """A real Ray client connection to a port nobody listens on (Ray's retries shortened to 1 s)."""
+    import socket
 
-    def unreachable(address, workers):
-        raise B.BackendError(f"cannot start or reach Ray at {address!r}: ConnectionError: nobody there")
-
-    monkeypatch.setattr(B, "_RayExecutor", unreachable)
+    pytest.importorskip("ray")
+    with socket.socket() as s:  # a free port, closed again: nobody is there
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
     out = tmp_path / "b"
-    with pytest.raises(DerepsError, match="cannot start or reach Ray at 'auto'"):
-        run_bench(tiny(ray="auto"), out)
+    address = f"ray://127.0.0.1:{port}"
+    r = cli("bench", "--task", "assembly", "--backend", "kinematic", "--method", "reps",
+            "--seeds", "1", "--max-updates", "2", "--rollouts", "10", "--no-figures",
+            "--ray", address, "--out", str(out),
+            RAY_CLIENT_INITIAL_CONNECTION_TIMEOUT_S="1", RAY_CLIENT_MAX_CONNECTION_TIMEOUT_S="1")
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip().splitlines()[-1].startswith(
+        f"error: cannot start or reach Ray at {address!r}: ConnectionError")
+    assert "Traceback" not in r.stderr
     assert not out.exists()
 
 
@@ -416,29 +424,40 @@ def test_a_file_as_benchmark_directory_is_refused(tmp_path: Path) -> None:
 
 def test_ctrl_c_keeps_finished_runs_and_the_same_command_completes(
         tmp_path: Path, undisturbed) -> None:
+    """Ctrl-C after the first run file: the benchmark is stopped (SIGSTOP) the moment that
+    file appears, so the interrupt lands while runs are still missing; if the whole
+    benchmark was already done by then, the attempt is repeated (never skipped)."""
     import signal
 
-    out = tmp_path / "b"
-    args = [*ARGS, "--out", str(out), "--no-figures"]
-    p = subprocess.Popen([sys.executable, "-m", "dereps.cli", *args], env=_env(),
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    try:
-        while not list((out / "runs").glob("*/seed*.json")):
-            if p.poll() is not None:
-                pytest.fail(f"the benchmark ended first: {p.stderr.read()}")
-            try:
-                p.wait(timeout=0.01)
-            except subprocess.TimeoutExpired:
-                pass
-        p.send_signal(signal.SIGINT)
-        _, err = p.communicate(timeout=300)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
-    if p.returncode == 0:
-        pytest.skip("the benchmark finished before the signal arrived")
+    total = len(METHODS) * SEEDS
+    for attempt in range(5):
+        out = tmp_path / f"b{attempt}"
+        args = [*ARGS, "--out", str(out), "--no-figures"]
+        p = subprocess.Popen([sys.executable, "-m", "dereps.cli", *args], env=_env(),
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        try:
+            while not list((out / "runs").glob("*/seed*.json")):
+                if p.poll() is not None:
+                    pytest.fail(f"the benchmark ended before its first run file: {p.stderr.read()}")
+                try:
+                    p.wait(timeout=0.005)
+                except subprocess.TimeoutExpired:
+                    pass
+            p.send_signal(signal.SIGSTOP)
+            in_time = (len(list((out / "runs").glob("*/seed*.json"))) < total
+                       and not (out / "results.json").exists())
+            p.send_signal(signal.SIGINT)
+            p.send_signal(signal.SIGCONT)
+            _, err = p.communicate(timeout=300)
+        finally:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        if in_time:
+            break
+    else:
+        pytest.fail("in 5 attempts the benchmark always finished before it could be stopped")
     assert p.returncode == 130 and "Traceback" not in err
     assert err.strip().splitlines()[-1] == (
         f"interrupted; finished runs are kept in {out}/runs/. Run the same command again to "

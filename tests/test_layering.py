@@ -26,7 +26,7 @@ FLOORS: dict[str, int] = {
     "dereps.sim": 3,
     "dereps.tasks": 4,
     "dereps.skill": 5,
-    "dereps.learn": 6, "dereps.checkpoint": 6, "dereps.plots": 6, "dereps.plots_bench": 6,
+    "dereps.learn": 6, "dereps.history": 6, "dereps.checkpoint": 6, "dereps.plots": 6, "dereps.plots_bench": 6,
     "dereps.envs": 7, "dereps.baselines": 7,
     "dereps.bench": 8, "dereps.render": 8,
     "dereps.cli": 9, "dereps": 9,

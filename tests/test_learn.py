@@ -484,15 +484,22 @@ def test_the_learning_loop_runs_with_one_blas_thread() -> None:
     """Multithreaded BLAS rounds differently per core count: learn() pins it to one thread."""
     from threadpoolctl import threadpool_info, threadpool_limits
 
+    def blas_threads() -> set[int]:
+        return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
     seen: list[set[int]] = []
 
     def progress(update: int, row: object) -> None:
-        seen.append({i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"})
+        seen.append(blas_threads())
 
     with threadpool_limits(limits=2, user_api="blas"):  # as on a 2-core machine
+        before = blas_threads()
+        assert before, "threadpoolctl sees no BLAS library: the pinning cannot be checked"
+        if before == {1}:
+            pytest.skip("this BLAS runs one thread only; pinning it to one cannot be told apart")
         cfg = LearnConfig(task="assembly", backend="kinematic", max_updates=2, rollouts=10,
                           stop_at_threshold=False)
         learn(cfg, None, progress=progress, figures=False)
-        after = {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
-    assert seen and all(s <= {1} for s in seen)
-    assert after <= {2}  # restored afterwards
+        after = blas_threads()
+    assert len(seen) == cfg.max_updates and all(s == {1} for s in seen)
+    assert after == before  # restored afterwards

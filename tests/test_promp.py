@@ -386,7 +386,7 @@ def test_log_likelihood_rejects_nan_values(promp3, demos3):
     t, q, *_ = demos3[0]
     bad = q.copy()
     bad[3, 1] = np.nan
-    with pytest.raises(DerepsError):  # returns NaN today (src bug)
+    with pytest.raises(DerepsError):  # not a NaN log-likelihood
         promp3.log_likelihood(t, bad)
     tb = t.copy()
     tb[2] = np.nan
@@ -396,9 +396,9 @@ def test_log_likelihood_rejects_nan_values(promp3, demos3):
 
 def test_log_likelihood_rejects_mismatched_lengths(promp3, demos3):
     t, q, *_ = demos3[0]
-    with pytest.raises(InvalidInputError):  # numpy broadcast ValueError today (src bug)
+    with pytest.raises(InvalidInputError):  # not numpy's broadcast ValueError
         promp3.log_likelihood(t[:10], q[:5])
-    with pytest.raises(InvalidInputError):  # broadcasts silently and returns NaN today
+    with pytest.raises(InvalidInputError):  # not a silent broadcast to NaN
         promp3.log_likelihood(t[:1], q[:5])
     with pytest.raises(InvalidInputError):
         promp3.log_likelihood(t, q[:, :2])

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from dereps import history
 from dereps.checkpoint import (
     atomic_write_bytes,
     atomic_write_text,
@@ -349,10 +350,7 @@ class LearnResult:
         return d
 
 
-HISTORY_BASE = (
-    "update", "rollouts", "mean_reward", "sample_reward_mean", "sample_reward_ci95", "sample_reward_max",
-    "eta", "kl", "ess", "entropy", "min_eig", "alpha", "expanded", "accepted", "success",
-)
+HISTORY_BASE = history.base_columns(history.SEARCH_COLUMNS)
 
 
 def build_skill(
@@ -457,7 +455,7 @@ _REACH_TOL_RAD = 1e-2
 
 
 def _history_header(task: TaskSpec) -> list[str]:
-    return list(HISTORY_BASE) + list(metric_names(task))
+    return history.header(history.SEARCH_COLUMNS, metric_names(task))
 
 
 def _csv_text(header: Sequence[str], rows: Sequence[Sequence[float]]) -> str:
@@ -807,8 +805,7 @@ def _learn(
             )
         else:
             base.update(entropy=search.distribution.entropy(), accepted=1.0)
-        m = ev.sample(0)
-        return [float(base.get(h, m.get(h, np.nan))) for h in header]
+        return history.row(header, {**ev.sample(0), **base})
 
     if state is not None:
         try:

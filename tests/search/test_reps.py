@@ -108,8 +108,8 @@ def test_constant_rewards_give_uniform_weights():
 
 @pytest.mark.parametrize("scale", [1e-200, 1e200])
 def test_solve_dual_any_reward_scale(scale):
-    # The docstring promises "any scale".  R.std() under/overflows beyond
-    # ~1e+-154 and the update silently becomes uniform today (src bug).
+    # The docstring promises "any scale": a naive R.std() under/overflows
+    # beyond ~1e+-154, which would make the update silently uniform.
     R = np.random.default_rng(4).standard_normal(100)
     _, m_ref, _ = solve_dual(R, EPS)
     _, m, kl = solve_dual(R * scale, EPS)
@@ -242,7 +242,7 @@ def test_demo_weights_are_copied_not_aliased():
     s = REPS(Gaussian(mu, S), REPSConfig.dereps(), W_in)
     # the search must hold its own copy of the demonstration weights: mutating
     # the caller's array afterwards must not change the experience buffer
-    # (ExperienceBuffer.empty keeps a view today: src bug)
+    # (a view kept by ExperienceBuffer.empty would)
     W_in[:] = 0.0
     np.testing.assert_array_equal(s.buffer.demos, W)
 

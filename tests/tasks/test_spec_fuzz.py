@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import math
 import tomllib
+from collections import Counter
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -45,12 +46,13 @@ values = st.recursive(scalars, lambda inner: st.one_of(
     max_leaves=12)
 
 
-OUTCOMES = {"loaded": 0, "rejected": 0}
+#: Both outcomes must be reached this often, or the fuzzer tests only one path.
+MIN_EACH = 20
 
 
-def accepts_or_rejects(thunk) -> None:
+def accepts_or_rejects(thunk) -> str:
     """What ``dereps learn`` does with a task file before it runs: parse, check the
-    thresholds against the metrics, build the rig."""
+    thresholds against the metrics, build the rig.  Returns "loaded" or "rejected"."""
     try:
         spec = thunk()
         check_thresholds(spec)
@@ -58,12 +60,11 @@ def accepts_or_rejects(thunk) -> None:
     except DerepsError as exc:
         msg = str(exc)
         assert msg and "\n" not in msg, repr(msg)
-        OUTCOMES["rejected"] += 1
-        return
-    OUTCOMES["loaded"] += 1
+        return "rejected"
     assert isinstance(spec, TaskSpec)
     assert math.isfinite(spec.duration) and spec.duration > 0
     assert spec.n_arms >= 1 and spec.thresholds
+    return "loaded"
 
 
 def _nodes(data: Any, path: tuple = ()) -> list[tuple]:
@@ -77,9 +78,24 @@ def _nodes(data: Any, path: tuple = ()) -> list[tuple]:
     return out
 
 
-@FUZZ
-@given(data=st.data())
-def test_structural_mutations_load_or_raise_a_dereps_error(data) -> None:
+def test_structural_mutations_load_or_raise_a_dereps_error() -> None:
+    outcomes = Counter(fuzz_structure())
+    assert min(outcomes["loaded"], outcomes["rejected"]) >= MIN_EACH, outcomes
+
+
+def fuzz_structure() -> list[str]:
+    seen: list[str] = []
+
+    @FUZZ
+    @given(data=st.data())
+    def run(data) -> None:
+        seen.append(mutate_structure(data))
+
+    run()
+    return seen
+
+
+def mutate_structure(data) -> str:
     name = data.draw(st.sampled_from(NAMES))
     doc = copy.deepcopy(BUILTIN[name])
     for _ in range(data.draw(st.integers(1, 3))):
@@ -100,12 +116,23 @@ def test_structural_mutations_load_or_raise_a_dereps_error(data) -> None:
             parent[data.draw(st.text(min_size=1, max_size=8))] = data.draw(values)
         elif op == "scale" and isinstance(parent[last], (int, float)) and not isinstance(parent[last], bool):
             parent[last] = parent[last] * data.draw(st.sampled_from([-1, 0, 1e-9, 1e9, 2]))
-    accepts_or_rejects(lambda: parse_task(doc, f"{name}.toml"))
+    return accepts_or_rejects(lambda: parse_task(doc, f"{name}.toml"))
 
 
-@FUZZ
-@given(data=st.data())
-def test_byte_mutations_of_task_files_load_or_raise_a_dereps_error(tmp_path: Path, data) -> None:
+def test_byte_mutations_of_task_files_load_or_raise_a_dereps_error(tmp_path: Path) -> None:
+    seen: list[str] = []
+
+    @FUZZ
+    @given(data=st.data())
+    def run(data) -> None:
+        seen.append(mutate_bytes(tmp_path, data))
+
+    run()
+    outcomes = Counter(seen)
+    assert min(outcomes["loaded"], outcomes["rejected"]) >= MIN_EACH, outcomes
+
+
+def mutate_bytes(tmp_path: Path, data) -> str:
     name = data.draw(st.sampled_from(NAMES))
     blob = bytearray(_text(name).encode())
     for _ in range(data.draw(st.integers(1, 4))):
@@ -124,7 +151,7 @@ def test_byte_mutations_of_task_files_load_or_raise_a_dereps_error(tmp_path: Pat
             break
     p = tmp_path / "fuzz.toml"
     p.write_bytes(bytes(blob))
-    accepts_or_rejects(lambda: load_task(p))
+    return accepts_or_rejects(lambda: load_task(p))
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -14,6 +14,7 @@ import json
 import numpy as np
 import pytest
 
+from dereps import history
 from dereps.baselines.dapg import (
     DAPG,
     DAPGConfig,
@@ -24,9 +25,10 @@ from dereps.baselines.dapg import (
     gae,
     run_dapg,
 )
-from dereps.bench import run_one, summarise
+from dereps.bench import _jsonable, run_one, strict_json, summarise
 from dereps.errors import ConfigError, InvalidInputError
-from dereps.skill import synthesize_demos
+from dereps.promp import GaussianBasis, ProMP
+from dereps.skill import Skill, synthesize_demos
 from dereps.tasks.reward import evaluate, metric_names
 from dereps.tasks.spec import load_task
 
@@ -247,47 +249,53 @@ def test_same_seed_same_numbers_and_resume_is_bitwise() -> None:
         np.testing.assert_array_equal(rest.state[k], a.state[k])
 
 
-def test_result_and_record_have_what_the_benchmark_needs() -> None:
+def test_the_record_is_the_result_in_the_history_schema() -> None:
     res = run_dapg(TASK, seed=0, n_updates=2, n_episodes=4, demos=DEMOS)
     assert isinstance(res, DAPGResult)
-    assert res.mean_reward.shape == (3,) and res.sample_return_mean.shape == (2,)
-    G = TASK.n_steps
-    assert res.trajectory.shape == res.lfd_trajectory.shape == res.initial_trajectory.shape == (G, 2, 3)
     rec = res.to_record(TASK)
-    needed = {"task", "backend", "method", "seed", "updates", "rollouts", "success",
-              "updates_to_threshold", "metrics", "reward", "wall_s", "max_kl", "shape", "history",
-              "trajectory", "initial_trajectory"}
-    assert needed <= set(rec)
-    assert rec["method"] == "dapg" and rec["updates"] == 2 and rec["rollouts"] == 2 * 4 + 3
+    assert (rec["method"], rec["updates"], rec["rollouts"]) == ("dapg", 2, 2 * 4 + 3)
     h = rec["history"]
-    assert h["header"][:3] == ["update", "rollouts", "mean_reward"]
-    assert {"sample_reward_mean", "sample_reward_ci95", "success"} <= set(h["header"])
-    assert set(metric_names(TASK)) <= set(h["header"])
-    assert len(h["rows"]) == 3 and all(len(r) == len(h["header"]) for r in h["rows"])
-    assert [r[0] for r in h["rows"]] == [0, 1, 2]
-    iu = h["header"].index("mean_reward")
-    np.testing.assert_array_equal([r[iu] for r in h["rows"]], res.mean_reward)
-    assert rec["metrics"] == res.final_metrics and set(rec["metrics"]) == set(metric_names(TASK))
-    assert {"mahalanobis", "shape_distance_m", "projection_rms_m"} <= set(rec["shape"])
+    assert h["header"] == history.header(history.DAPG_COLUMNS, metric_names(TASK))
+    rows = np.array(h["rows"])
+    col = {c: rows[:, i] for i, c in enumerate(h["header"])}
+    np.testing.assert_array_equal(col["update"], [0, 1, 2])
+    np.testing.assert_array_equal(col["rollouts"], [1, 1 + 5, 1 + 2 * 5])
+    np.testing.assert_array_equal(col["mean_reward"], res.mean_reward)
+    np.testing.assert_array_equal(col["success"], res.mean_success.astype(float))
+    for c, key in (("sample_reward_mean", "sample_return_mean"), ("sample_reward_ci95",
+                   "sample_return_ci95"), ("sample_reward_max", "sample_return_max"),
+                   ("kl", "kl"), ("alpha", "alpha"), ("vf_error_after", "vf_error_after")):
+        assert np.isnan(col[c][0])
+        np.testing.assert_array_equal(col[c][1:], [d[key] for d in res.diagnostics])
+    for m in metric_names(TASK):
+        np.testing.assert_array_equal(col[m], [mm[m] for mm in res.mean_metrics])
+    assert rec["metrics"] == res.mean_metrics[-1] and rec["reward"] == res.mean_reward[-1]
     assert rec["max_kl"] == max(d["kl"] for d in res.diagnostics)
-    # JSON-able with the benchmark's converter, and summarised like the REPS runs
+    # the "LfD" trajectory is the commanded mean of the demonstrations' ProMP (as REPS starts from)
+    promp = ProMP.fit_poses(DEMOS, basis=GaussianBasis(30))
+    lfd = Skill(TASK, promp, backend=None).command(promp.mean[None]).pos[0]
+    np.testing.assert_array_equal(rec["initial_trajectory"], lfd)
+    np.testing.assert_array_equal(rec["bc_trajectory"], res.initial_trajectory)
+    # summarised like the REPS runs once through the benchmark's JSON converter
     text = json.dumps(rec, default=lambda x: x.tolist() if isinstance(x, np.ndarray) else x.item())
-    back = json.loads(text)
-    s = summarise([back], max_updates=2)
-    assert s["success_rate"] in (0.0, 1.0) and s["shape_distance_median"] is not None
+    s = summarise([json.loads(text)], max_updates=2)
+    assert s["success_rate"] == float(res.mean_success[-1])
+    assert s["shape_distance_median"] == rec["shape"]["shape_distance_m"]
     with pytest.raises(InvalidInputError):
         res.to_record(load_task("grasp"))
 
 
-def test_bench_runs_dapg_end_to_end() -> None:
-    spec = {"method": "dapg", "task": "assembly", "backend": "kinematic", "seed": 0,
+def test_the_benchmark_runs_dapg_with_its_spec() -> None:
+    spec = {"method": "dapg", "task": "assembly", "backend": "kinematic", "seed": 3,
             "max_updates": 1, "rollouts": 3, "kl_bound": 0.5}
     rec = run_one(spec)
-    assert rec["method"] == "dapg" and rec["updates"] <= 1 and rec["task"] == "assembly"
-    assert np.asarray(rec["trajectory"]).shape == (load_task("assembly").n_steps, 2, 3)
-    # the record's final reward is the task reward of the final mean-action episode
-    assert np.isfinite(rec["reward"])
-    with pytest.raises(ConfigError):
+    task = load_task("assembly")
+    res = run_dapg(task, seed=3, n_updates=1, n_episodes=3, stop_at_threshold=True)
+    want = strict_json(json.loads(json.dumps(res.to_record(task), default=_jsonable)))
+    timing = {"wall_s", "time_per_update_s"}
+    assert {k: v for k, v in rec.items() if k not in timing} == {
+        k: v for k, v in want.items() if k not in timing}
+    with pytest.raises(ConfigError, match="kinematic"):
         run_one(dict(spec, backend="mujoco"))
 
 

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from dereps import history
 from dereps.baselines.dapg.agent import DAPG
 from dereps.baselines.dapg.config import DAPGConfig
 from dereps.errors import ConfigError, InvalidInputError
@@ -108,12 +109,8 @@ class DAPGResult:
     first_update: int = 0
     config: DAPGConfig = field(default_factory=lambda: DAPGConfig())
 
-    #: Columns of :meth:`to_record`'s history before the task metrics.
-    HISTORY_BASE = (
-        "update", "rollouts", "mean_reward", "sample_reward_mean", "sample_reward_ci95",
-        "sample_reward_max", "kl", "alpha", "demo_weight", "log_std_mean", "vf_error_before",
-        "vf_error_after", "success",
-    )
+    #: Columns of :meth:`to_record`'s history before the task metrics (:mod:`dereps.history`).
+    HISTORY_BASE = history.base_columns(history.DAPG_COLUMNS)
 
     def to_record(self, task: TaskSpec | None = None) -> dict[str, Any]:
         """The run as a benchmark record (the keys of a ``dereps learn`` summary).
@@ -133,8 +130,9 @@ class DAPGResult:
             update plus one mean-action test per policy), ``success``,
             ``updates_to_threshold``, ``metrics``, ``reward``, ``wall_s``,
             ``max_kl`` (largest realised mean KL of an update), ``shape``,
-            ``history`` (``header`` and ``rows``: one row per policy ``k``;
-            the sample columns of row 0 are NaN), ``trajectory``,
+            ``history`` (``header`` and ``rows`` of :mod:`dereps.history`
+            with :data:`~dereps.history.DAPG_COLUMNS`: one row per policy
+            ``k``; the sample columns of row 0 are NaN), ``trajectory``,
             ``initial_trajectory`` (the demonstrations' ProMP mean, as for the
             REPS methods), ``bc_trajectory``, ``bc_loss``,
             ``time_per_update_s``, ``n_episodes`` and ``config``.  Arrays are
@@ -155,26 +153,19 @@ class DAPGResult:
         else:
             names = list(self.final_metrics)
         K = self.n_episodes
-        header = [*self.HISTORY_BASE, *names]
+        header = history.header(history.DAPG_COLUMNS, names)
         rows = []
-        nan = float("nan")
         for i, metrics in enumerate(self.mean_metrics):
             d = self.diagnostics[i - 1] if i > 0 else {}
-            k = self.first_update + i
-            row = {
-                "update": k, "rollouts": i * K + i + 1, "mean_reward": float(self.mean_reward[i]),
-                "sample_reward_mean": d.get("sample_return_mean", nan),
-                "sample_reward_ci95": d.get("sample_return_ci95", nan),
-                "sample_reward_max": d.get("sample_return_max", nan),
-                "kl": d.get("kl", nan), "alpha": d.get("alpha", nan),
-                "demo_weight": d.get("demo_weight", nan),
-                "log_std_mean": d.get("log_std_mean", nan),
-                "vf_error_before": d.get("vf_error_before", nan),
-                "vf_error_after": d.get("vf_error_after", nan),
-                "success": float(self.mean_success[i]),
-                **{m: metrics[m] for m in names},
+            values = {
+                **{m: metrics[m] for m in names}, **{c: d[c] for c in history.DAPG_COLUMNS if c in d},
+                "update": self.first_update + i, "rollouts": i * K + i + 1,
+                "mean_reward": float(self.mean_reward[i]), "success": float(self.mean_success[i]),
             }
-            rows.append([float(row[h]) for h in header])
+            for stat in ("mean", "ci95", "max"):
+                if f"sample_return_{stat}" in d:
+                    values[f"sample_reward_{stat}"] = d[f"sample_return_{stat}"]
+            rows.append(history.row(header, values))
         kls = [d["kl"] for d in self.diagnostics]
         return {
             "task": self.task, "backend": "kinematic", "method": "dapg", "seed": self.seed,
