@@ -21,7 +21,7 @@ __all__ = ["moved_to", "warn_moved"]
 def warn_moved(old: str, new: str, stacklevel: int = 3) -> None:
     """Issue the :class:`DeprecationWarning` of a use of ``old`` that moved to ``new``."""
     warnings.warn(
-        f"{old} moved to {new}; import it from there (the old path will be removed)",
+        f"{old} is deprecated: it moved to {new} (the old name will be removed)",
         DeprecationWarning,
         stacklevel=stacklevel,
     )

@@ -81,25 +81,11 @@ class Skill:
 def synthesize_demos(
     task: TaskSpec, rng: np.random.Generator, n_demos: int | None = None
 ) -> tuple[Demonstration, ...]:
-    """The task's synthetic demonstrations (its ``[demonstrator]`` table)."""
-    from dereps.demos.demonstrator import DemonstratorConfig, KeyPose, demonstrate
+    """The task's synthetic demonstrations (its ``[demonstrator]`` table).
 
-    d = task.demonstrator
-    keys = [KeyPose(time=k.time, pos=k.pos, quat=k.quat, hold=k.hold) for k in d.keys]
-    cfg = DemonstratorConfig(
-        n_demos=n_demos or d.n_demos,
-        dt=d.dt,
-        timing_jitter=d.timing_jitter,
-        key_pos_noise=d.key_pos_noise,
-        key_rot_noise=d.key_rot_noise,
-        bias_pos=d.bias_pos,
-        bias_rot=d.bias_rot,
-        path_noise=d.path_noise,
-        carry_from=d.carry_from,
-        carry_pos_noise=d.carry_pos_noise,
-        carry_rot_noise=d.carry_rot_noise,
-    )
-    return demonstrate(keys, rng, cfg)
+    ``n_demos`` (if given and not 0) overrides the table's number of demonstrations.
+    """
+    return task.demonstrator.demonstrate(rng, n_demos or None)
 
 
 def condition_on_task(promp: ProMP, task: TaskSpec, noise: float = 1e-10) -> ProMP:

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from dereps.demos import Demonstration, DemonstratorConfig, KeyPose, demonstrate
+from dereps.demos import Demonstration, DemonstratorConfig, DemonstratorSpec, KeyPose, demonstrate
 from dereps.demos.demonstrator import _evaluate, _sample_plans, min_jerk
 from dereps.errors import ConfigError, InvalidInputError
 from dereps.rotations import (
@@ -394,3 +394,35 @@ def test_carry_validation() -> None:
         DemonstratorConfig(carry_from=float("nan"))
     with pytest.raises(ConfigError, match=r"carry_rot_noise must be in \[0, 1\] rad"):
         DemonstratorConfig(carry_rot_noise=-1.0)
+
+
+# --------------------------------------------------------------------------- the spec of a task
+
+
+def test_a_demonstrator_spec_demonstrates_exactly_as_its_keys_and_config(keys):
+    cfg = DemonstratorConfig(n_demos=4, path_noise=0.003)
+    spec = DemonstratorSpec(tuple(keys), cfg)
+    for n in (None, 2):
+        got = spec.demonstrate(np.random.default_rng(5), n)
+        want = demonstrate(keys, np.random.default_rng(5), dataclasses.replace(cfg, n_demos=n or 4))
+        assert len(got) == (n or 4)
+        for x, y in zip(got, want, strict=True):
+            assert x.poses.tobytes() == y.poses.tobytes() and x.time.tobytes() == y.time.tobytes()
+
+
+def test_a_demonstrator_spec_checks_its_keys_and_config(keys):
+    with pytest.raises(InvalidInputError, match="at least 2 key poses"):
+        DemonstratorSpec(tuple(keys[:1]))
+    late = dataclasses.replace(keys[0], hold=keys[1].time - keys[0].time)
+    with pytest.raises(InvalidInputError, match=r"keys\[1\].time"):
+        DemonstratorSpec((late, *keys[1:]))
+    with pytest.raises(ConfigError, match="DemonstratorConfig"):
+        DemonstratorSpec(tuple(keys), {"n_demos": 3})  # type: ignore[arg-type]
+
+
+def test_the_flat_parameters_of_a_demonstrator_spec_are_deprecated(keys):
+    spec = DemonstratorSpec(tuple(keys), DemonstratorConfig(dt=0.01))
+    with pytest.warns(DeprecationWarning, match=r"DemonstratorSpec.config.dt"):
+        assert spec.dt == 0.01
+    with pytest.raises(AttributeError):
+        _ = spec.no_such_parameter

@@ -115,7 +115,7 @@ def test_missing_file(tmp_path: Path) -> None:
 
 def test_carry_must_start_before_the_last_key() -> None:
     data = _builtin("grasp")
-    assert parse_task(data).demonstrator.carry_from == 1.6
+    assert parse_task(data).demonstrator.config.carry_from == 1.6
     data["demonstrator"]["carry_from"] = 3.9
     with pytest.raises(TaskFileError, match=r"demonstrator.carry_from = 3.9 s: must be at or before a key time"):
         parse_task(data)
@@ -127,3 +127,21 @@ def test_carry_must_start_before_the_last_key() -> None:
 def test_reward_supremum_of_each_kind() -> None:
     assert load_task("assembly").reward_supremum == 0.0  # Eq. 34: minus a cost
     assert load_task("grasp").reward_supremum == 1.0  # Eq. 33: exp(-cost)
+
+
+def test_a_key_hold_that_overlaps_the_next_key_is_refused_at_load() -> None:
+    data = _builtin("assembly")
+    keys = data["demonstrator"]["keys"]
+    keys[1]["hold"] = keys[2]["time"] - keys[1]["time"]
+    with pytest.raises(TaskFileError, match=r"demonstrator: keys\[2\].time = .* must be after keys\[1\].time \+ hold"):
+        parse_task(data)
+
+
+def test_the_task_keys_are_the_demonstrators_key_poses() -> None:
+    from dereps.demos.demonstrator import DemonstratorSpec, KeyPose
+    from dereps.tasks import spec
+
+    dem = load_task("grasp").demonstrator
+    assert isinstance(dem, DemonstratorSpec) and all(isinstance(k, KeyPose) for k in dem.keys)
+    with pytest.warns(DeprecationWarning, match="KeyPose"):
+        assert spec.KeySpec is KeyPose

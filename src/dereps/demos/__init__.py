@@ -5,7 +5,7 @@ Poses are ``(x, y, z, qw, qx, qy, qz)`` per arm: metres and unit quaternions in
 """
 
 from dereps.demos.demonstration import Demonstration, validate_demonstrations
-from dereps.demos.demonstrator import DemonstratorConfig, KeyPose, demonstrate
+from dereps.demos.demonstrator import DemonstratorConfig, DemonstratorSpec, KeyPose, demonstrate
 from dereps.demos.io import FORMATS, load_demonstrations, save_demonstrations
 
 __all__ = [
@@ -16,5 +16,6 @@ __all__ = [
     "FORMATS",
     "KeyPose",
     "DemonstratorConfig",
+    "DemonstratorSpec",
     "demonstrate",
 ]

@@ -55,6 +55,7 @@ depend on ``n_demos``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -67,7 +68,7 @@ from dereps.demos.demonstration import Demonstration
 from dereps.errors import ConfigError, InvalidInputError
 from dereps.rotations import quat_align, quat_angle, quat_conjugate, quat_exp, quat_multiply, rotate
 
-__all__ = ["KeyPose", "DemonstratorConfig", "demonstrate", "min_jerk"]
+__all__ = ["KeyPose", "DemonstratorConfig", "DemonstratorSpec", "demonstrate", "min_jerk"]
 
 _N_HARMONICS = 3
 
@@ -225,6 +226,57 @@ class DemonstratorConfig:
 
 
 _DEFAULT_CONFIG = DemonstratorConfig()
+_CONFIG_FIELDS = frozenset(f.name for f in dataclasses.fields(DemonstratorConfig))
+
+
+@dataclass(frozen=True, eq=False)
+class DemonstratorSpec:
+    """A synthetic demonstrator: its key poses and its parameters.
+
+    What a task file's ``[demonstrator]`` table describes
+    (:attr:`dereps.tasks.spec.TaskSpec.demonstrator`), in the demonstrator's
+    own types, so that the task and :func:`demonstrate` share one
+    configuration.
+
+    Attributes
+    ----------
+    keys : tuple of KeyPose
+        At least 2, as :func:`demonstrate` needs them.
+    config : DemonstratorConfig
+
+    Raises
+    ------
+    InvalidInputError
+        Invalid keys (see :func:`demonstrate`).
+    ConfigError
+        ``config`` is not a :class:`DemonstratorConfig`.
+    """
+
+    keys: tuple[KeyPose, ...]
+    config: DemonstratorConfig = _DEFAULT_CONFIG
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "keys", _check_keys(self.keys))
+        if not isinstance(self.config, DemonstratorConfig):
+            raise ConfigError(
+                f"config must be a DemonstratorConfig, got {type(self.config).__name__}"
+            )
+
+    def demonstrate(
+        self, rng: np.random.Generator, n_demos: int | None = None
+    ) -> tuple[Demonstration, ...]:
+        """:func:`demonstrate` with these keys and parameters (``n_demos`` overrides the config's)."""
+        cfg = self.config if n_demos is None else dataclasses.replace(self.config, n_demos=n_demos)
+        return demonstrate(self.keys, rng, cfg)
+
+    def __getattr__(self, name: str) -> Any:
+        # the parameters were attributes of the spec itself before they were one config
+        if name in _CONFIG_FIELDS:
+            from dereps.deprecation import warn_moved
+
+            warn_moved(f"DemonstratorSpec.{name}", f"DemonstratorSpec.config.{name}")
+            return getattr(self.config, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
 
 def min_jerk(tau: ArrayLike) -> NDArray[np.float64]:

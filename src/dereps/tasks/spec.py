@@ -25,14 +25,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from dereps.errors import TaskFileError, UnknownNameError
+from dereps.demos.demonstrator import DemonstratorConfig, DemonstratorSpec, KeyPose
+from dereps.errors import ConfigError, InvalidInputError, TaskFileError, UnknownNameError
 
 __all__ = [
     "TaskSpec",
     "RigSpec",
     "TargetPoint",
     "AttitudeSpec",
-    "KeySpec",
     "DemonstratorSpec",
     "load_task",
     "task_digest",
@@ -42,6 +42,8 @@ __all__ = [
 ]
 
 KINDS = ("assembly", "grasp")
+#: The demonstrator parameters a task file's ``[demonstrator]`` table leaves out.
+DEFAULT_DEMONSTRATOR = DemonstratorConfig()
 RIG_LAYOUTS = ("dual_panda", "space")
 
 
@@ -240,34 +242,6 @@ class AttitudeSpec:
 
 
 @dataclass(frozen=True)
-class KeySpec:
-    """A key instant of the demonstrator: TCP poses of all arms."""
-
-    time: float
-    pos: NDArray[np.float64]  # (A, 3)
-    quat: NDArray[np.float64]  # (A, 4)
-    hold: float = 0.0
-
-
-@dataclass(frozen=True)
-class DemonstratorSpec:
-    """Parameters of the synthetic demonstrator (:mod:`dereps.demos.demonstrator`)."""
-
-    keys: tuple[KeySpec, ...]
-    n_demos: int = 30
-    dt: float = 0.02
-    timing_jitter: float = 0.07
-    key_pos_noise: float = 0.006
-    key_rot_noise: float = 0.01
-    bias_pos: float = 0.012
-    bias_rot: float = 0.01
-    path_noise: float = 0.002
-    carry_from: float | None = None
-    carry_pos_noise: float = 0.001
-    carry_rot_noise: float = 0.002
-
-
-@dataclass(frozen=True)
 class TaskSpec:
     """A whole task.
 
@@ -297,7 +271,9 @@ class TaskSpec:
         Weight of the base attitude disturbance penalty (reaction-aware skill,
         free-floating rigs), 1/rad^2; 0 disables it.  Set by
         ``[reward] base_attitude_weight`` (or the older ``[task] base_penalty``).
-    demonstrator : DemonstratorSpec
+    demonstrator : dereps.demos.demonstrator.DemonstratorSpec
+        Key poses (:class:`~dereps.demos.demonstrator.KeyPose`) and the
+        demonstrator's parameters (:class:`~dereps.demos.demonstrator.DemonstratorConfig`).
     """
 
     name: str
@@ -529,7 +505,7 @@ def parse_task(data: Mapping[str, Any], source: str = "<task>") -> TaskSpec:
         keys = []
         for kk in d.tables("keys"):
             keys.append(
-                KeySpec(
+                KeyPose(
                     time=kk.number("time", lo=0.0, hi=duration),
                     pos=kk.vector("pos", shape=(A, 3)),
                     quat=kk.vector("quat", shape=(A, 4), unit=True),
@@ -542,23 +518,27 @@ def parse_task(data: Mapping[str, Any], source: str = "<task>") -> TaskSpec:
         times = [k.time for k in keys]
         if any(b <= a for a, b in zip(times, times[1:], strict=False)):
             raise TaskFileError(f"demonstrator.keys: times must be strictly increasing, got {times}")
-        dem = DemonstratorSpec(
-            keys=tuple(keys),
-            n_demos=d.number("n_demos", default=30, lo=2, hi=10000, integer=True),
-            dt=d.number("dt", default=0.02, lo=0.0, lo_open=True, hi=1.0),
-            timing_jitter=d.number("timing_jitter", default=0.07, lo=0.0, hi=0.5),
-            key_pos_noise=d.number("key_pos_noise", default=0.006, lo=0.0, hi=0.5),
-            key_rot_noise=d.number("key_rot_noise", default=0.01, lo=0.0, hi=1.0),
-            bias_pos=d.number("bias_pos", default=0.012, lo=0.0, hi=0.5),
-            bias_rot=d.number("bias_rot", default=0.01, lo=0.0, hi=1.0),
-            path_noise=d.number("path_noise", default=0.002, lo=0.0, hi=0.5),
-            carry_from=d.number("carry_from", default=None, lo=0.0, hi=duration),
-            carry_pos_noise=d.number("carry_pos_noise", default=0.001, lo=0.0, hi=0.5),
-            carry_rot_noise=d.number("carry_rot_noise", default=0.002, lo=0.0, hi=1.0),
+        dc = DEFAULT_DEMONSTRATOR
+        config = DemonstratorConfig(
+            n_demos=d.number("n_demos", default=dc.n_demos, lo=2, hi=10000, integer=True),
+            dt=d.number("dt", default=dc.dt, lo=0.0, lo_open=True, hi=1.0),
+            timing_jitter=d.number("timing_jitter", default=dc.timing_jitter, lo=0.0, hi=0.5),
+            key_pos_noise=d.number("key_pos_noise", default=dc.key_pos_noise, lo=0.0, hi=0.5),
+            key_rot_noise=d.number("key_rot_noise", default=dc.key_rot_noise, lo=0.0, hi=1.0),
+            bias_pos=d.number("bias_pos", default=dc.bias_pos, lo=0.0, hi=0.5),
+            bias_rot=d.number("bias_rot", default=dc.bias_rot, lo=0.0, hi=1.0),
+            path_noise=d.number("path_noise", default=dc.path_noise, lo=0.0, hi=0.5),
+            carry_from=d.number("carry_from", default=dc.carry_from, lo=0.0, hi=duration),
+            carry_pos_noise=d.number("carry_pos_noise", default=dc.carry_pos_noise, lo=0.0, hi=0.5),
+            carry_rot_noise=d.number("carry_rot_noise", default=dc.carry_rot_noise, lo=0.0, hi=1.0),
         )
-        if dem.carry_from is not None and not any(k.time >= dem.carry_from for k in keys[:-1]):
+        try:
+            dem = DemonstratorSpec(tuple(keys), config)
+        except (InvalidInputError, ConfigError) as exc:
+            raise TaskFileError(f"demonstrator: {exc}") from None
+        if config.carry_from is not None and not any(k.time >= config.carry_from for k in keys[:-1]):
             raise TaskFileError(
-                f"demonstrator.carry_from = {dem.carry_from:g} s: must be at or before a key time "
+                f"demonstrator.carry_from = {config.carry_from:g} s: must be at or before a key time "
                 f"other than the last ({', '.join(f'{t:g}' for t in times)} s)"
             )
         d.done()
@@ -611,3 +591,13 @@ def load_task(name_or_path: str | Path) -> TaskSpec:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise TaskFileError(f"{source}: not valid TOML: {exc}") from None
     return parse_task(data, source)
+
+
+def __getattr__(name: str) -> Any:
+    # ``KeySpec`` was this module's copy of the demonstrator's KeyPose
+    if name == "KeySpec":
+        from dereps.deprecation import warn_moved
+
+        warn_moved("dereps.tasks.spec.KeySpec", "dereps.demos.demonstrator.KeyPose")
+        return KeyPose
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
