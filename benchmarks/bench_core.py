@@ -9,6 +9,11 @@ Times (median of ``--repeats`` runs after ``--warmup`` runs, one BLAS thread):
   pose demonstrations; the reward is a cheap quadratic in 10 linear
   combinations of the weights (a few microseconds, so the figure is the
   optimiser's own cost, not a simulator's);
+* one CMA-ES update (``ask`` + ``tell`` + ``tell_mean``, K = 100) at the same
+  dimensions with the separable (``diagonal``, the default) and the full
+  covariance model, on the same prior and reward;
+* the replay of a CMA-ES checkpoint (``set_state`` after ``REPLAY`` updates),
+  per recorded update;
 * ``ProMP.fit`` on 30 demonstrations of 14 DoFs x 200 steps.
 
 Run from the repository root::
@@ -36,9 +41,10 @@ from dereps.demos.demonstration import Demonstration  # noqa: E402
 from dereps.layout import poses_to_dofs  # noqa: E402
 from dereps.promp import ProMP  # noqa: E402
 from dereps.rotations import quat_from_axis_angle  # noqa: E402
-from dereps.search import REPS, Gaussian, REPSConfig  # noqa: E402
+from dereps.search import CMAES, REPS, CMAESConfig, Gaussian, REPSConfig  # noqa: E402
 
 N_DEMOS, N_STEPS, K = 30, 200, 100
+REPLAY = 30  # CMA-ES updates replayed by the checkpoint benchmark
 
 
 def pose_demos(n_arms: int, rng: np.random.Generator) -> list[Demonstration]:
@@ -69,16 +75,21 @@ def median_ms(fn: Callable[[], object], repeats: int, warmup: int) -> float:
     return 1e3 * statistics.median(times)
 
 
-def bench_update(n_arms: int, mechanisms: bool, repeats: int, warmup: int) -> tuple[int, float]:
+def _problem(n_arms: int) -> tuple[ProMP, Callable[[np.ndarray], np.ndarray]]:
+    """The prior (a ProMP of synthetic demonstrations) and a cheap quadratic reward."""
     rng = np.random.default_rng(0)
     promp = ProMP.fit_poses(pose_demos(n_arms, rng))
-    D = promp.dim
-    U, _ = np.linalg.qr(rng.standard_normal((D, 10)))
+    U, _ = np.linalg.qr(rng.standard_normal((promp.dim, 10)))
     target = U.T @ promp.mean + 0.01
 
     def reward(w: np.ndarray) -> np.ndarray:
         return -np.sum((w @ U - target) ** 2, axis=-1)
 
+    return promp, reward
+
+
+def bench_update(n_arms: int, mechanisms: bool, repeats: int, warmup: int) -> tuple[int, float]:
+    promp, reward = _problem(n_arms)
     cfg = REPSConfig.dereps() if mechanisms else REPSConfig(kl_bound=0.5, n_rollouts=K)
     search = REPS(Gaussian(promp.mean, promp.cov), cfg, promp.demo_weights)
     search.tell_mean(float(reward(search.mean)))
@@ -89,7 +100,32 @@ def bench_update(n_arms: int, mechanisms: bool, repeats: int, warmup: int) -> tu
         search.tell(W, reward(W))
         search.tell_mean(float(reward(search.mean)))
 
-    return D, median_ms(update, repeats, warmup)
+    return promp.dim, median_ms(update, repeats, warmup)
+
+
+def bench_cmaes(n_arms: int, diagonal: bool, repeats: int, warmup: int) -> tuple[int, float, float]:
+    """Median ms of one CMA-ES update, and ms per update of replaying a checkpoint."""
+    promp, reward = _problem(n_arms)
+    prior = Gaussian(promp.mean, promp.cov)
+    cfg = CMAESConfig(n_rollouts=K, diagonal=diagonal)
+    search = CMAES(prior, cfg)
+    search.tell_mean(float(reward(search.mean)))
+    srng = np.random.default_rng(1)
+
+    def update() -> None:
+        W = search.ask(srng)
+        search.tell(W, reward(W))
+        search.tell_mean(float(reward(search.mean)))
+
+    ms = median_ms(update, repeats, warmup)
+    rec = CMAES(prior, cfg)
+    for _ in range(REPLAY):
+        W = rec.ask(srng)
+        rec.tell(W, reward(W))
+    state = rec.get_state()
+    t0 = time.perf_counter()
+    CMAES(prior, cfg).set_state(state)
+    return promp.dim, ms, 1e3 * (time.perf_counter() - t0) / REPLAY
 
 
 def bench_fit(repeats: int, warmup: int) -> tuple[int, float]:
@@ -114,6 +150,12 @@ def main(argv: list[str] | None = None) -> int:
             D, ms = bench_update(arms, mech, args.repeats, args.warmup)
             what = f"REPS update K={K} ({'all mechanisms' if mech else 'standard'}, {arms} arms)"
             rows.append((what, D, ms))
+    for arms in (2, 4):
+        for diagonal in (True, False):
+            D, ms, replay = bench_cmaes(arms, diagonal, args.repeats, args.warmup)
+            model = "diagonal" if diagonal else "full"
+            rows.append((f"CMA-ES update K={K} ({model}, {arms} arms)", D, ms))
+            rows.append((f"CMA-ES checkpoint replay, per update ({model}, {arms} arms)", D, replay))
     D, ms = bench_fit(args.repeats, args.warmup)
     rows.append((f"ProMP.fit {N_DEMOS} demos x 14 DoFs x {N_STEPS} steps", D, ms))
     print(f"command: {' '.join([os.path.relpath(sys.executable), *sys.argv])}")

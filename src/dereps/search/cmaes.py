@@ -15,26 +15,14 @@ Covariance model (``diagonal``)
 Default ``diagonal=True``: pycma's ``CMA_diagonal=True`` (sep-CMA-ES, Ros and
 Hansen 2008) learns a diagonal covariance *in the whitened space* (the
 prior's correlations are kept through ``L``), in linear time and memory.
-Measured with one BLAS thread, K = 100 (median of 30 updates, this class
-including its diagnostics):
-
-=========  =====================  =====================
-D          diagonal (ask + tell)  full (ask + tell)
-=========  =====================  =====================
-420        1.7 + 6.4 ms           18 + 15 ms
-840        4.5 + 25 ms            55 + 75 ms (mean)
-=========  =====================  =====================
-
-The full model's ask runs pycma's O(D^3) eigendecomposition every update at
-D = 420 (its lazy-update gap is below one generation) and every other one
-at D = 840.  Its learning rates are also tiny in these dimensions
-(``c_mu ~ 2 mu_eff / D^2 ~ 3e-4`` at D = 420, K = 100), so in 300 updates
-it barely moves off the identity, whereas the separable rates are about
-``(D + 1.5) / 3`` times larger.  Measured after 60 updates of K = 100 from a
-regret of 12.2 (concave quadratic in a 10-D subspace of D = 420, prior of
-rank 30 + diagonal, the test suite's problem; 2 seeds): diagonal 0.030-0.036,
-full 0.058-0.066, at a quarter of the time.  ``diagonal=False`` is kept
-for comparison.
+The full model's ask runs pycma's O(D^3) eigendecomposition every one or
+two updates at the dimensions of the built-in tasks (its lazy-update gap is
+about one generation there).  Its learning rates are also tiny in these
+dimensions (``c_mu ~ 2 mu_eff / D^2``, about 3e-4 at D = 420, K = 100), so
+in a few hundred updates it barely moves off the identity, whereas the
+separable rates are about ``(D + 1.5) / 3`` times larger.
+``diagonal=False`` is kept for comparison.  Timings and a comparison of
+the two models: ``benchmarks/bench_core.py`` and ``docs/results/optimisers.md``.
 
 Step-size adaptation is pycma's default: CSA for D < 300, two-point
 adaptation (TPA, whose first two samples of every population are a mirrored
@@ -71,9 +59,8 @@ every ask/tell, which reproduces its state bitwise (verified against the
 stored mean, step size and coordinate-wise standard deviations; a mismatch,
 e.g. another pycma version or BLAS, raises
 :class:`~dereps.errors.CheckpointError`).  Replay costs one pycma ask + tell
-per recorded update: measured at K = 100, about 2.6 ms per update at
-D = 420 with the diagonal model (0.8 s for 300 updates), 24 ms with the full
-model (7 s), and 73 ms for the full model at D = 840 (22 s).
+per recorded update, i.e. about the optimiser's own time of the run so far
+(not the rollouts'); ``benchmarks/bench_core.py`` times it.
 
 Interface deviations from REPS
 ------------------------------

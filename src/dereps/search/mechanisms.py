@@ -102,10 +102,9 @@ class BufferConfig:
         from 0) mixes with ``beta * decay**l``.  The union holds the
         demonstrations, whose spread (cm) is far wider than the precision a
         task needs (mm), so a constant ``beta`` puts a floor under the
-        covariance and the mean stalls at that floor (measured on the
-        kinematic assembly: 0.4-0.7 mm errors after 80 updates with
-        ``decay = 1`` against 0.05 mm for plain REPS).  ``decay = 1`` is the
-        literal, constant-``beta`` reading of Eq. 32.
+        covariance and the mean stalls at that floor
+        (``docs/results/optimisers.md``).  ``decay = 1`` is the literal,
+        constant-``beta`` reading of Eq. 32.
     """
 
     mix: float = 0.2

@@ -162,18 +162,19 @@ class REPSConfig:
         Near an optimum the weighted mean of ``K`` samples is noisy (its
         spread is about ``Sigma / ESS``), so the new mean is often worse;
         under ``"policy"`` the covariance then never contracts and every
-        further update is rejected as well (measured on the MuJoCo assembly:
-        37 rejections in a row from update 57 to 94, grip error stuck at
-        2.8 mm).  ``"mean"`` keeps the guarantee that the mean never gets
-        worse and lets the search distribution narrow.
+        further update can be rejected as well, the search stuck at the
+        accepted mean (``docs/results/optimisers.md``).
+        ``"mean"`` keeps the guarantee that the mean never gets worse and
+        lets the search distribution narrow.
     expand : ExpandedSearch or None
         Expanded search (Eq. 31).
     buffer : BufferConfig or None
         Experience buffer (Eq. 32).
     exact_min_eig : bool
-        Diagnostics: smallest covariance eigenvalue by LAPACK (exact, about
-        5 ms at D = 420) or, by default, by inverse iteration on the Cholesky
-        factor (an upper bound, ~1 ms); see :meth:`Gaussian.min_eigenvalue`.
+        Diagnostics: smallest covariance eigenvalue by LAPACK (exact, an
+        O(D^3) eigendecomposition per update) or, by default, by inverse
+        iteration on the Cholesky factor (an upper bound, O(D^2) per
+        iteration); see :meth:`Gaussian.min_eigenvalue`.
     """
 
     kl_bound: float = 0.5

@@ -89,8 +89,8 @@ Deviations from the released code
   (1e-2); the released code divides by ``std + 1e-8``, which blows up
   features that are constant in the demonstrations (attached flags of
   arms that never grasp, the object quaternions' w) to 1e8 per unit of
-  deviation.  ``out_scale`` is floored at 1e-3 (not reached on the
-  built-in tasks, whose smallest demonstration action std is 0.0034).
+  deviation.  ``out_scale`` is floored at 1e-3, for the same reason on the
+  action side.
 * GAE bootstraps the value after the last step with 0 (the episode end is
   terminal: the phase is observed); mjrl bootstraps non-terminated paths
   with the last baseline value.
