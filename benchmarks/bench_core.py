@@ -41,7 +41,7 @@ from dereps.demos.demonstration import Demonstration  # noqa: E402
 from dereps.layout import poses_to_dofs  # noqa: E402
 from dereps.promp import ProMP  # noqa: E402
 from dereps.rotations import quat_from_axis_angle  # noqa: E402
-from dereps.search import CMAES, REPS, CMAESConfig, Gaussian, REPSConfig  # noqa: E402
+from dereps.search import CMAES, REPS, CMAESConfig, Gaussian, Optimizer, REPSConfig  # noqa: E402
 
 N_DEMOS, N_STEPS, K = 30, 200, 100
 REPLAY = 30  # CMA-ES updates replayed by the checkpoint benchmark
@@ -92,6 +92,12 @@ def bench_update(n_arms: int, mechanisms: bool, repeats: int, warmup: int) -> tu
     promp, reward = _problem(n_arms)
     cfg = REPSConfig.dereps() if mechanisms else REPSConfig(kl_bound=0.5, n_rollouts=K)
     search = REPS(Gaussian(promp.mean, promp.cov), cfg, promp.demo_weights)
+    return promp.dim, update_ms(search, reward, repeats, warmup)
+
+
+def update_ms(search: Optimizer, reward: Callable[[np.ndarray], np.ndarray], repeats: int,
+              warmup: int) -> float:
+    """Median ms of one ``ask`` + ``tell`` + ``tell_mean`` of ``search``."""
     search.tell_mean(float(reward(search.mean)))
     srng = np.random.default_rng(1)
 
@@ -100,7 +106,7 @@ def bench_update(n_arms: int, mechanisms: bool, repeats: int, warmup: int) -> tu
         search.tell(W, reward(W))
         search.tell_mean(float(reward(search.mean)))
 
-    return promp.dim, median_ms(update, repeats, warmup)
+    return median_ms(update, repeats, warmup)
 
 
 def bench_cmaes(n_arms: int, diagonal: bool, repeats: int, warmup: int) -> tuple[int, float, float]:
@@ -108,16 +114,8 @@ def bench_cmaes(n_arms: int, diagonal: bool, repeats: int, warmup: int) -> tuple
     promp, reward = _problem(n_arms)
     prior = Gaussian(promp.mean, promp.cov)
     cfg = CMAESConfig(n_rollouts=K, diagonal=diagonal)
-    search = CMAES(prior, cfg)
-    search.tell_mean(float(reward(search.mean)))
+    ms = update_ms(CMAES(prior, cfg), reward, repeats, warmup)
     srng = np.random.default_rng(1)
-
-    def update() -> None:
-        W = search.ask(srng)
-        search.tell(W, reward(W))
-        search.tell_mean(float(reward(search.mean)))
-
-    ms = median_ms(update, repeats, warmup)
     rec = CMAES(prior, cfg)
     for _ in range(REPLAY):
         W = rec.ask(srng)
