@@ -69,8 +69,8 @@ by ``Sigma_0`` (the natural gradient of the mean for a fixed covariance).
   ``|E g| = 1 / sigma``: ``learning_rate`` is then the whitened step length
   per update at ``sigma = 1``; the estimate's noise has norm about
   ``learning_rate sqrt(D / K) / sigma``.  The default 0.2 was chosen on the
-  test suite's quadratic (D = 300, K = 40: about 1 % of the initial regret
-  after 60 updates), not taken from PROMPT.
+  test suite's quadratic (D = 300, K = 40; ``docs/results/optimisers.md``),
+  not taken from PROMPT.
 * ``sigma_decay``/``sigma_min`` (guess): ``sigma_{t+1} = max(sigma_min,
   sigma_decay * sigma_t)``; the default ``sigma_decay = 1`` keeps the ProMP
   covariance fixed.

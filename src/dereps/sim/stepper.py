@@ -34,8 +34,8 @@ and a rotation vector in radians.  Each component is clipped to
     p_g = p_{g-1} + d,        q_g = exp(r) * q_{g-1}     (left multiplication: world frame)
 
 with ``q_g`` flipped into the hemisphere of ``q_{g-1}`` (sign continuity).
-The largest increments of the task demonstrations on the task grid are
-about 0.03 m and 0.13 rad per step, well inside the bounds.
+The default bounds are chosen well above the increments of the built-in
+tasks' demonstrations on their grids (``docs/results/stepper.md``).
 
 One control step, the execution model of ``KinematicBackend``
 -------------------------------------------------------------
@@ -67,8 +67,8 @@ Agreement with the episodic backend
 -----------------------------------
 Executing a commanded trajectory as increments (:func:`pose_increments`)
 reproduces ``KinematicBackend.execute`` of that trajectory to rounding
-(about 1e-14 m on the demonstrations of the built-in tasks;
-``tests/sim/test_stepper.py`` checks 1e-9 m and 1e-9 relative reward): the
+(``docs/results/stepper.md``; ``tests/test_envs.py`` checks 1e-9 m and
+1e-9 relative reward): the
 joint tracking is the same arithmetic, and the IK repeats the trajectory
 IK's iterations per step (same warm start, same regular iterations, the
 extra iterations for the rows beyond 0.1 of the tolerances).  The one
