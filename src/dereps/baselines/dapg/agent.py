@@ -137,7 +137,7 @@ def _rng_from_array(a: NDArray[np.uint64]) -> np.random.Generator:
 
 
 class DAPG:
-    """The DAPG agent on a task (see the module docstring).
+    """The DAPG agent on a task (see :mod:`dereps.baselines.dapg`).
 
     Parameters
     ----------

@@ -39,7 +39,7 @@ class DAPGConfig:
         MLP baseline: (128, 128) ReLU, 2 epochs, minibatch 64, Adam 1e-3,
         weight decay 1e-3.
     obs_scale_floor, act_scale_floor : float
-        Floors of the input/output scalings (see the module docstring).
+        Floors of the input/output scalings (see :mod:`dereps.baselines.dapg`, "Deviations").
     """
 
     hidden: tuple[int, ...] = (32, 32)
