@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from dereps import history
 from dereps.checkpoint import (
     atomic_write_bytes,
     atomic_write_text,
@@ -55,7 +56,7 @@ from dereps.errors import (
 )
 from dereps.promp import GaussianBasis, ProMP
 from dereps.search import REPS, BufferConfig, ExpandedSearch, Gaussian, Optimizer, REPSConfig
-from dereps.skill import Skill, broad_prior, synthesize_demos
+from dereps.skill import Skill, broad_prior, shape_metrics, synthesize_demos
 from dereps.tasks.reward import Evaluation, check_thresholds, metric_names
 from dereps.tasks.spec import TaskSpec, load_task
 
@@ -398,10 +399,7 @@ class LearnResult:
         return d
 
 
-HISTORY_BASE = (
-    "update", "rollouts", "mean_reward", "sample_reward_mean", "sample_reward_ci95", "sample_reward_max",
-    "eta", "kl", "ess", "entropy", "min_eig", "alpha", "expanded", "accepted", "success",
-)
+HISTORY_BASE = history.base_columns(history.SEARCH_COLUMNS)
 
 
 def build_skill(
@@ -506,7 +504,7 @@ _REACH_TOL_RAD = 1e-2
 
 
 def _history_header(task: TaskSpec) -> list[str]:
-    return list(HISTORY_BASE) + list(metric_names(task))
+    return history.header(history.SEARCH_COLUMNS, metric_names(task))
 
 
 def _csv_text(header: Sequence[str], rows: Sequence[Sequence[float]]) -> str:
@@ -856,8 +854,7 @@ def _learn(
             )
         else:
             base.update(entropy=search.distribution.entropy(), accepted=1.0)
-        m = ev.sample(0)
-        return [float(base.get(h, m.get(h, np.nan))) for h in header]
+        return history.row(header, {**ev.sample(0), **base})
 
     if state is not None:
         try:
@@ -994,28 +991,6 @@ def _write_outputs(out: Path, config: LearnConfig, skill: Skill, demo_promp: Pro
     summary["config"] = config.to_json()
     # Last: a summary.json means every other output of the run is complete.
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
-
-
-def shape_metrics(demo_promp: ProMP, skill: Skill, weights: np.ndarray) -> dict[str, float]:
-    """How much the learned mean keeps the demonstrations' shape.
-
-    ``mahalanobis``: distance of the learned mean weights under the
-    demonstrations' ProMP.  ``shape_distance_m``: RMS distance between the
-    learned and the demonstration-mean position trajectories after removing
-    each arm's mean offset (the task offset), m.
-    """
-    z = skill.phases
-    learned, _ = demo_promp.trajectories(weights, z)
-    demo_mean, _ = demo_promp.mean_trajectory(z)
-    pos_idx = list(demo_promp.layout.groups["pos"])
-    a = learned[:, pos_idx].reshape(len(z), -1, 3)
-    b = demo_mean[:, pos_idx].reshape(len(z), -1, 3)
-    a = a - a.mean(axis=0)
-    b = b - b.mean(axis=0)
-    return {
-        "mahalanobis": float(demo_promp.mahalanobis(weights)),
-        "shape_distance_m": float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=-1)))),
-    }
 
 
 class _Progress:

@@ -21,11 +21,12 @@ from dereps.demos.demonstration import Demonstration
 from dereps.errors import InvalidInputError
 from dereps.layout import dofs_to_poses, pose_layout
 from dereps.promp import GaussianBasis, ProMP, ViaPoint
+from dereps.sim.backend import Backend
 from dereps.sim.rollout import PoseCommand, Rollout
 from dereps.tasks.reward import Evaluation, evaluate
 from dereps.tasks.spec import TaskSpec
 
-__all__ = ["Skill", "synthesize_demos", "condition_on_task", "broad_prior"]
+__all__ = ["Skill", "synthesize_demos", "condition_on_task", "broad_prior", "shape_metrics"]
 
 
 @dataclass(frozen=True)
@@ -37,12 +38,13 @@ class Skill:
     task : TaskSpec
     promp : ProMP
         Provides the basis, layout and the reproduction ``Psi Omega``.
-    backend : dereps.sim.backend.Backend
+    backend : dereps.sim.backend.Backend or None
+        None for a skill that only commands (no :meth:`rollout`).
     """
 
     task: TaskSpec
     promp: ProMP
-    backend: object
+    backend: Backend | None
 
     @property
     def phases(self) -> NDArray[np.float64]:
@@ -59,8 +61,16 @@ class Skill:
         return PoseCommand(time=self.task.time, pos=pos, quat=quat)
 
     def rollout(self, weights: ArrayLike) -> Rollout:
-        """Execute weight vectors ``(K, D)`` on the backend."""
-        return self.backend.execute(self.command(weights))  # type: ignore[attr-defined]
+        """Execute weight vectors ``(K, D)`` on the backend.
+
+        Raises
+        ------
+        InvalidInputError
+            The skill has no backend.
+        """
+        if self.backend is None:
+            raise InvalidInputError("this skill has no backend to execute weights on")
+        return self.backend.execute(self.command(weights))
 
     def evaluate(self, weights: ArrayLike) -> tuple[Evaluation, Rollout]:
         """Rewards, metrics and success of weight vectors ``(K, D)``, and their rollout."""
@@ -71,25 +81,11 @@ class Skill:
 def synthesize_demos(
     task: TaskSpec, rng: np.random.Generator, n_demos: int | None = None
 ) -> tuple[Demonstration, ...]:
-    """The task's synthetic demonstrations (its ``[demonstrator]`` table)."""
-    from dereps.demos.demonstrator import DemonstratorConfig, KeyPose, demonstrate
+    """The task's synthetic demonstrations (its ``[demonstrator]`` table).
 
-    d = task.demonstrator
-    keys = [KeyPose(time=k.time, pos=k.pos, quat=k.quat, hold=k.hold) for k in d.keys]
-    cfg = DemonstratorConfig(
-        n_demos=n_demos or d.n_demos,
-        dt=d.dt,
-        timing_jitter=d.timing_jitter,
-        key_pos_noise=d.key_pos_noise,
-        key_rot_noise=d.key_rot_noise,
-        bias_pos=d.bias_pos,
-        bias_rot=d.bias_rot,
-        path_noise=d.path_noise,
-        carry_from=d.carry_from,
-        carry_pos_noise=d.carry_pos_noise,
-        carry_rot_noise=d.carry_rot_noise,
-    )
-    return demonstrate(keys, rng, cfg)
+    ``n_demos`` (if given and not 0) overrides the table's number of demonstrations.
+    """
+    return task.demonstrator.demonstrate(rng, n_demos or None)
 
 
 def condition_on_task(promp: ProMP, task: TaskSpec, noise: float = 1e-10) -> ProMP:
@@ -131,3 +127,25 @@ def broad_prior(
     std = np.tile(np.r_[np.full(3, pos_std), np.full(4, quat_std)], A)
     return ProMP.from_constant(values, std, basis=GaussianBasis(n_basis),
                                layout=pose_layout(A), duration=task.duration)
+
+
+def shape_metrics(demo_promp: ProMP, skill: Skill, weights: np.ndarray) -> dict[str, float]:
+    """How much the learned mean keeps the demonstrations' shape.
+
+    ``mahalanobis``: distance of the learned mean weights under the
+    demonstrations' ProMP.  ``shape_distance_m``: RMS distance between the
+    learned and the demonstration-mean position trajectories after removing
+    each arm's mean offset (the task offset), m.
+    """
+    z = skill.phases
+    learned, _ = demo_promp.trajectories(weights, z)
+    demo_mean, _ = demo_promp.mean_trajectory(z)
+    pos_idx = list(demo_promp.layout.groups["pos"])
+    a = learned[:, pos_idx].reshape(len(z), -1, 3)
+    b = demo_mean[:, pos_idx].reshape(len(z), -1, 3)
+    a = a - a.mean(axis=0)
+    b = b - b.mean(axis=0)
+    return {
+        "mahalanobis": float(demo_promp.mahalanobis(weights)),
+        "shape_distance_m": float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=-1)))),
+    }
