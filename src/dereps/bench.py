@@ -271,14 +271,14 @@ def _jsonable(x: Any) -> Any:
 
 
 def _run_dapg(common: dict[str, Any]) -> dict[str, Any]:
-    """DAPG (:mod:`dereps.search.dapg`, released-code defaults) on the step-based task.
+    """DAPG (:mod:`dereps.baselines.dapg`, released-code defaults) on the step-based task.
 
     ``rollouts`` episodes per update (K, as REPS) and at most ``max_updates``
     updates, stopping at the first mean-action episode that meets the
     thresholds (as the REPS runs of the benchmark do).  ``kl_bound`` does not
     apply (DAPG's step is its normalised NPG step size).
     """
-    from dereps.search.dapg import run_dapg
+    from dereps.baselines.dapg import run_dapg
     from dereps.tasks.spec import load_task
 
     if common["backend"] != "kinematic":
@@ -287,8 +287,10 @@ def _run_dapg(common: dict[str, Any]) -> dict[str, Any]:
     demos = None
     if common.get("demos"):
         from dereps.demos.io import load_demonstrations
+        from dereps.demos.timing import apply_timing
 
-        demos = load_demonstrations(common["demos"])
+        demos = apply_timing(load_demonstrations(common["demos"]), task.timing.timing,
+                             task.timing.idle_speed, task.timing.max_duration_ratio)
     res = run_dapg(task, seed=common["seed"], n_updates=common["max_updates"],
                    n_episodes=common["rollouts"], stop_at_threshold=True, demos=demos)
     return res.to_record(task)

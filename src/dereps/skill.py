@@ -18,14 +18,17 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dereps.demos.demonstration import Demonstration
+from dereps.demos.demonstrator import DemonstratorSpec
 from dereps.errors import InvalidInputError, TaskFileError
 from dereps.layout import dofs_to_poses, pose_layout
 from dereps.promp import GaussianBasis, ProMP, ViaPoint
+from dereps.sim.backend import Backend
 from dereps.sim.rollout import PoseCommand, Rollout
 from dereps.tasks.reward import Evaluation, evaluate
-from dereps.tasks.spec import DemonstratorSpec, TaskSpec
+from dereps.tasks.spec import TaskSpec
 
-__all__ = ["Skill", "synthesize_demos", "require_demonstrator", "condition_on_task", "broad_prior"]
+__all__ = ["Skill", "synthesize_demos", "require_demonstrator", "condition_on_task", "broad_prior",
+           "shape_metrics"]
 
 
 @dataclass(frozen=True)
@@ -37,12 +40,13 @@ class Skill:
     task : TaskSpec
     promp : ProMP
         Provides the basis, layout and the reproduction ``Psi Omega``.
-    backend : dereps.sim.backend.Backend
+    backend : dereps.sim.backend.Backend or None
+        None for a skill that only commands (no :meth:`rollout`).
     """
 
     task: TaskSpec
     promp: ProMP
-    backend: object
+    backend: Backend | None
 
     @property
     def phases(self) -> NDArray[np.float64]:
@@ -59,8 +63,16 @@ class Skill:
         return PoseCommand(time=self.task.time, pos=pos, quat=quat)
 
     def rollout(self, weights: ArrayLike) -> Rollout:
-        """Execute weight vectors ``(K, D)`` on the backend."""
-        return self.backend.execute(self.command(weights))  # type: ignore[attr-defined]
+        """Execute weight vectors ``(K, D)`` on the backend.
+
+        Raises
+        ------
+        InvalidInputError
+            The skill has no backend.
+        """
+        if self.backend is None:
+            raise InvalidInputError("this skill has no backend to execute weights on")
+        return self.backend.execute(self.command(weights))
 
     def evaluate(self, weights: ArrayLike) -> tuple[Evaluation, Rollout]:
         """Rewards, metrics and success of weight vectors ``(K, D)``, and their rollout."""
@@ -84,30 +96,15 @@ def synthesize_demos(
 ) -> tuple[Demonstration, ...]:
     """The task's synthetic demonstrations (its ``[demonstrator]`` table).
 
+    ``n_demos`` (if given and not 0) overrides the table's number of demonstrations.
+
     Raises
     ------
     TaskFileError
         The task has no ``[demonstrator]`` table (it is needed only for
         synthetic demonstrations: give recorded ones instead, ``--demos``).
     """
-    from dereps.demos.demonstrator import DemonstratorConfig, KeyPose, demonstrate
-
-    d = require_demonstrator(task)
-    keys = [KeyPose(time=k.time, pos=k.pos, quat=k.quat, hold=k.hold) for k in d.keys]
-    cfg = DemonstratorConfig(
-        n_demos=n_demos or d.n_demos,
-        dt=d.dt,
-        timing_jitter=d.timing_jitter,
-        key_pos_noise=d.key_pos_noise,
-        key_rot_noise=d.key_rot_noise,
-        bias_pos=d.bias_pos,
-        bias_rot=d.bias_rot,
-        path_noise=d.path_noise,
-        carry_from=d.carry_from,
-        carry_pos_noise=d.carry_pos_noise,
-        carry_rot_noise=d.carry_rot_noise,
-    )
-    return demonstrate(keys, rng, cfg)
+    return require_demonstrator(task).demonstrate(rng, n_demos or None)
 
 
 def condition_on_task(promp: ProMP, task: TaskSpec, noise: float = 1e-10) -> ProMP:
@@ -149,3 +146,25 @@ def broad_prior(
     std = np.tile(np.r_[np.full(3, pos_std), np.full(4, quat_std)], A)
     return ProMP.from_constant(values, std, basis=GaussianBasis(n_basis),
                                layout=pose_layout(A), duration=task.duration)
+
+
+def shape_metrics(demo_promp: ProMP, skill: Skill, weights: np.ndarray) -> dict[str, float]:
+    """How much the learned mean keeps the demonstrations' shape.
+
+    ``mahalanobis``: distance of the learned mean weights under the
+    demonstrations' ProMP.  ``shape_distance_m``: RMS distance between the
+    learned and the demonstration-mean position trajectories after removing
+    each arm's mean offset (the task offset), m.
+    """
+    z = skill.phases
+    learned, _ = demo_promp.trajectories(weights, z)
+    demo_mean, _ = demo_promp.mean_trajectory(z)
+    pos_idx = list(demo_promp.layout.groups["pos"])
+    a = learned[:, pos_idx].reshape(len(z), -1, 3)
+    b = demo_mean[:, pos_idx].reshape(len(z), -1, 3)
+    a = a - a.mean(axis=0)
+    b = b - b.mean(axis=0)
+    return {
+        "mahalanobis": float(demo_promp.mahalanobis(weights)),
+        "shape_distance_m": float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=-1)))),
+    }
