@@ -15,7 +15,8 @@ from typer.testing import CliRunner
 
 from dereps.cli import app
 from dereps.errors import DerepsWarning, JointLimitError, OutputDirError
-from dereps.export import export_run, export_times, speed_warnings
+from dereps.export import export_run
+from dereps.feasibility import speed_warnings, uniform_times
 from dereps.learn import LearnConfig, build_skill, config_for_method, learn
 from dereps.robots.panda import QD_MAX
 from dereps.rotations import quat_conjugate, quat_multiply
@@ -93,7 +94,7 @@ def test_the_json_is_a_ros2_joint_trajectory_of_the_same_points(own_run: Path, t
     assert set(msg) == {"header", "joint_names", "points"}
     assert msg["joint_names"] == [f"arm{a}_panda_joint{j}" for a in range(2) for j in range(1, 8)]
     _, a = _read_csv(tmp_path / "x" / "mean.csv")
-    assert len(msg["points"]) == len(a) == export_times(8.0, 250.0).size
+    assert len(msg["points"]) == len(a) == uniform_times(8.0, 250.0).size
     for i in (0, 1, len(a) // 2, len(a) - 1):
         p = msg["points"][i]
         assert set(p) == {"positions", "velocities", "accelerations", "effort", "time_from_start"}

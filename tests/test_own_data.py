@@ -15,7 +15,7 @@ from dereps.bench import BenchConfig, run_bench
 from dereps.cli import app
 from dereps.demos import load_demonstrations, save_demonstrations
 from dereps.errors import TaskFileError
-from dereps.export import skill_poses
+from dereps.feasibility import skill_poses
 from dereps.learn import config_for_method, demos_digest, learn
 from dereps.promp import GaussianBasis, ProMP
 from dereps.run import load_run

@@ -846,7 +846,7 @@ def _learn(
     # Validate everything (task, backend, demonstrations) before writing anything.
     skill, demo_promp, demos_used, prior = build_skill(config, demos)
     task = skill.task
-    from dereps.export import speed_warnings
+    from dereps.feasibility import speed_warnings
 
     notes = tuple(speed_warnings(skill, demo_promp))
     for note in notes:

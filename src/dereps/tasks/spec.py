@@ -265,7 +265,6 @@ class AttitudeSpec:
 
 
 @dataclass(frozen=True)
-@dataclass(frozen=True)
 class DemoTimingSpec:
     """How recorded demonstrations are put on the task's time axis (``[demonstrations]``).
 
