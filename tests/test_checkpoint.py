@@ -4,7 +4,6 @@ and a run resumes from the previous good checkpoint."""
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +12,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dereps.checkpoint import (
-    atomic_write_bytes,
     load_checkpoint,
     npz_bytes,
     previous_path,
@@ -52,18 +50,23 @@ def test_round_trip_is_exact_and_keeps_the_previous(tmp_path: Path) -> None:
     assert sorted(q.name for q in tmp_path.iterdir()) == ["checkpoint.npz", "checkpoint.prev.npz"]
 
 
-def test_npz_bytes_is_deterministic_and_pickle_free(tmp_path: Path) -> None:
-    assert npz_bytes(arrays(3)) == npz_bytes(arrays(3))
-    (tmp_path / "a.npz").write_bytes(npz_bytes(arrays(3)))
-    with np.load(tmp_path / "a.npz", allow_pickle=False) as z:
-        assert_same(dict(z), arrays(3))
-    with pytest.raises(CheckpointError, match="object dtype"):
-        npz_bytes({"x": np.array([{}, 1], dtype=object)})
+def test_save_refuses_object_and_reserved_arrays(tmp_path: Path) -> None:
     with pytest.raises(CheckpointError, match="object dtype"):
         save_checkpoint(tmp_path / "c.npz", {"x": np.array([None])}, {})
     with pytest.raises(CheckpointError, match="reserved"):
         save_checkpoint(tmp_path / "c.npz", {"__meta__": np.zeros(1)}, {})
     assert not (tmp_path / "c.npz").exists()
+
+
+def test_a_file_that_is_not_an_npz_is_reported_without_numpy_s_pickle_hint(tmp_path: Path) -> None:
+    import pickle
+
+    p = tmp_path / "checkpoint.npz"
+    for blob in (pickle.dumps({"a": 1}), b"\x93NUMPY" + b"\0" * 40, b"hello"):
+        p.write_bytes(blob)
+        with pytest.raises(CheckpointError, match=r"not an .npz archive \(no zip header\)") as exc:
+            load_checkpoint(p)
+        assert "pickle" not in str(exc.value)
 
 
 def _tamper(path: Path, key: str, value: np.ndarray) -> None:
@@ -106,20 +109,6 @@ def test_a_bad_current_checkpoint_never_replaces_a_good_previous(tmp_path: Path)
     save_checkpoint(p, arrays(3), {"updates": 3})
     assert load_checkpoint(p)[1]["updates"] == 3
     assert load_checkpoint(previous_path(p))[1]["updates"] == 1  # still the good one
-
-
-def test_atomic_write_leaves_the_old_file_when_writing_fails(tmp_path: Path, monkeypatch) -> None:
-    p = tmp_path / "f.txt"
-    atomic_write_bytes(p, b"old")
-
-    def boom(fd):
-        raise OSError("disk full")
-
-    monkeypatch.setattr(os, "fsync", boom)
-    with pytest.raises(OSError, match="disk full"):
-        atomic_write_bytes(p, b"new")
-    assert p.read_bytes() == b"old"
-    assert [q.name for q in tmp_path.iterdir()] == ["f.txt"]  # no temporary left behind
 
 
 @FUZZ

@@ -1,20 +1,17 @@
-"""Atomic, checksummed files: checkpoints, results, anything a run writes.
+"""Checksummed checkpoints: named arrays plus JSON metadata, with a SHA-256.
 
-Every file is written to a temporary file in the same directory, flushed and
-``fsync``-ed, then renamed over the target, so a killed process leaves
-either the old file or the new one, never half of one.  Checkpoints carry a
-SHA-256 of their content; a corrupted or truncated checkpoint is detected on
-load, and the previous good checkpoint (``*.prev.npz``) is kept beside it.
+Written atomically by :mod:`dereps.atomic` (which also provides
+:func:`atomic_write_bytes`, :func:`atomic_write_text` and :func:`npz_bytes`,
+re-exported here).  A corrupted or truncated checkpoint is detected on load,
+and the previous good checkpoint (``*.prev.npz``) is kept beside it.
 """
 
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import os
 import struct
-import tempfile
 import zipfile
 import zlib
 from collections.abc import Mapping
@@ -23,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from dereps.atomic import atomic_write_bytes, atomic_write_text, npz_bytes
 from dereps.errors import CheckpointError
 
 __all__ = [
@@ -35,50 +33,6 @@ __all__ = [
 ]
 
 
-def _file_mode() -> int:
-    """``0o666`` minus the process umask: what ``open(path, "w")`` would give."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
-_MODE = _file_mode()
-
-
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temp file + fsync + rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fchmod(f.fileno(), _MODE)  # mkstemp creates 0600; results are meant to be shared
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    try:  # make the rename durable
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
-    return path
-
-
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    """Write ``text`` (UTF-8) to ``path`` atomically."""
-    return atomic_write_bytes(path, text.encode("utf-8"))
-
-
 def _digest(arrays: Mapping[str, np.ndarray]) -> str:
     h = hashlib.sha256()
     for k in sorted(arrays):
@@ -88,28 +42,6 @@ def _digest(arrays: Mapping[str, np.ndarray]) -> str:
         h.update(str(a.shape).encode())
         h.update(a.tobytes())
     return h.hexdigest()
-
-
-def npz_bytes(arrays: Mapping[str, Any]) -> bytes:
-    """The bytes of an ``.npz`` of ``arrays`` (numeric or unicode arrays only).
-
-    Byte-for-byte deterministic: unlike :func:`numpy.savez`, the zip entries
-    carry a fixed time stamp (1980-01-01), so the same arrays always give the
-    same file (a resumed run's ``policy.npz`` is bitwise the uninterrupted
-    one's).  Readable by :func:`numpy.load` with ``allow_pickle=False``.
-    """
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, mode="w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
-        for k, v in arrays.items():
-            a = np.asarray(v)
-            if a.dtype.hasobject:
-                raise CheckpointError(f"array {k!r} has object dtype (it would need pickle)")
-            info = zipfile.ZipInfo(f"{k}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_STORED
-            info.external_attr = 0o644 << 16
-            with zf.open(info, "w", force_zip64=True) as f:
-                np.lib.format.write_array(f, np.asanyarray(a), allow_pickle=False)
-    return buf.getvalue()
 
 
 def previous_path(path: str | Path) -> Path:
@@ -175,6 +107,10 @@ def load_checkpoint(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, 
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path}")
     try:
+        with open(path, "rb") as f:
+            magic = f.read(4)
+        if magic != b"PK\x03\x04":  # numpy would guess at pickle and suggest allow_pickle
+            raise ValueError("not an .npz archive (no zip header)")
         with np.load(path, allow_pickle=False) as z:
             if not isinstance(z, np.lib.npyio.NpzFile):
                 raise ValueError("not an .npz archive")

@@ -29,25 +29,25 @@ place, so a crash never leaves a half-written set behind.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import lzma
 import math
 import os
 import re
-import secrets
 import shutil
+import stat
 import struct
 import zipfile
 import zlib
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from dereps.atomic import atomic_write_bytes, npz_bytes, replace_dir, temporary_dir
 from dereps.demos.demonstration import Demonstration, validate_demonstrations
 from dereps.errors import ConfigError, DemonstrationError, UnknownNameError
 
@@ -322,48 +322,31 @@ def _demo_index(name: str, pattern: re.Pattern[str]) -> int | None:
     return int(m.group(1)) if m else None
 
 
-def _fsync_dir(path: Path) -> None:
-    """Flush a directory entry to disk (best effort; not all systems allow it)."""
+#: Largest demonstration file read (bytes): a set of 30 demonstrations of 1000
+#: steps and 4 arms is about 7 MB; a bigger file is a mistake (or /dev/zero).
+MAX_FILE_BYTES = 1 << 30
+
+
+def _check_regular_file(path: Path) -> None:
+    """Refuse what is not a regular file of at most :data:`MAX_FILE_BYTES`.
+
+    A FIFO would block the reader forever and a device (``/dev/zero``) would
+    be read until memory runs out; links are followed to what they name.
+    """
     try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def _temp_sibling(path: Path, kind: str) -> Path:
-    return path.parent / f".{path.name}.{secrets.token_hex(6)}.{kind}"
-
-
-@contextlib.contextmanager
-def _atomic_file(path: Path) -> Iterator[Path]:
-    """Yield a temporary path next to ``path``; on success fsync it and rename it over."""
-    while True:
-        tmp = _temp_sibling(path, "tmp")
-        try:
-            fd = os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
-        except FileExistsError:
-            continue
-        os.close(fd)
-        break
-    try:
-        yield tmp
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(path.parent)
+        st = os.stat(path)
+    except OSError as exc:
+        raise DemonstrationError(f"{path}: cannot access: {_describe(exc)}") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode)
+                or stat.S_ISBLK(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode)
+                else "a directory" if stat.S_ISDIR(st.st_mode) else "not a regular file")
+        raise DemonstrationError(f"{path}: is {kind}; demonstrations are read from regular files only")
+    if st.st_size > MAX_FILE_BYTES:
+        raise DemonstrationError(
+            f"{path}: {st.st_size} bytes is more than the {MAX_FILE_BYTES} bytes a "
+            "demonstration file may have"
+        )
 
 
 # ---------------------------------------------------------------------------
@@ -385,12 +368,8 @@ def _write_npz(demos: tuple[Demonstration, ...], path: Path, names: tuple[str, .
         arrays[f"poses_{i}"] = np.asarray(d.poses, dtype=np.float64)
     if names is not None:
         arrays["arm_names"] = np.array(names, dtype=np.str_)
-    # the layout np.savez writes (uncompressed zip of .npy members), but with
-    # allow_pickle=False so that nothing can ever be pickled
-    with _atomic_file(path) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_STORED) as zf:
-        for key, arr in arrays.items():
-            with zf.open(f"{key}.npy", "w", force_zip64=True) as member:
-                np.lib.format.write_array(member, arr, allow_pickle=False)
+    # the layout np.savez writes (uncompressed zip of .npy members), never pickled
+    atomic_write_bytes(path, npz_bytes(arrays))
 
 
 def _npz_member_header(zf: zipfile.ZipFile, info: zipfile.ZipInfo, where: str) -> None:
@@ -420,6 +399,7 @@ def _npz_member_header(zf: zipfile.ZipFile, info: zipfile.ZipInfo, where: str) -
 def _load_npz(path: Path) -> tuple[Demonstration, ...]:
     if path.is_dir():
         raise DemonstrationError(f"{path}: is a directory, not an .npz file")
+    _check_regular_file(path)
     with open(path, "rb") as f:
         head = f.read(4)
     if head[:1] == b"\x80":
@@ -525,8 +505,6 @@ def _write_csv_file(demo: Demonstration, path: Path) -> None:
         w.writerow(columns)
         # repr of a Python float is the shortest string that parses back bit-exactly
         w.writerows([repr(x) for x in row] for row in table.tolist())
-        fh.flush()
-        os.fsync(fh.fileno())
 
 
 def _is_demo_csv_dir(path: Path) -> bool:
@@ -541,27 +519,14 @@ def _write_csv(demos: tuple[Demonstration, ...], path: Path, names: tuple[str, .
         raise DemonstrationError(
             f"{path}: directory holds files other than demo_NNN.csv; not replaced"
         )
-    tmp = _temp_sibling(path, "tmpdir")
-    os.mkdir(tmp, 0o777)
+    tmp = temporary_dir(path)
     try:
         for i, d in enumerate(demos):
             _write_csv_file(d, tmp / f"demo_{i:03d}.csv")
-        _fsync_dir(tmp)
-        if path.exists():
-            old = _temp_sibling(path, "old")
-            os.rename(path, old)
-            try:
-                os.rename(tmp, path)
-            except BaseException:
-                os.rename(old, path)
-                raise
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.rename(tmp, path)
+        replace_dir(tmp, path)  # one step: the path never lacks a set
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    _fsync_dir(path.parent)
 
 
 def _check_csv_header(header: list[str], where: str) -> int:
@@ -585,7 +550,11 @@ def _check_csv_header(header: list[str], where: str) -> int:
 
 def _read_csv_demo(path: Path, index: int) -> Demonstration:
     where = f"{path}"
-    raw = path.read_bytes()
+    _check_regular_file(path)
+    with open(path, "rb") as fh:
+        raw = fh.read(MAX_FILE_BYTES + 1)  # bounded even if the file grows meanwhile
+    if len(raw) > MAX_FILE_BYTES:
+        raise DemonstrationError(f"{path}: more than {MAX_FILE_BYTES} bytes")
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
@@ -703,7 +672,10 @@ def _import_h5py() -> Any:
 
 def _write_hdf5(demos: tuple[Demonstration, ...], path: Path, names: tuple[str, ...] | None) -> None:
     h5py = _import_h5py()
-    with _atomic_file(path) as tmp, h5py.File(tmp, "w") as f:
+    # built in memory, then written by the one atomic writer: the HDF5 library
+    # never sees a full disk (it crashes on one) and never leaves a half file
+    buf = io.BytesIO()
+    with h5py.File(buf, "w") as f:
         data = f.create_group("data")
         data.attrs["format_version"] = np.int64(FORMAT_VERSION)
         data.attrs["total"] = np.int64(sum(d.n_steps for d in demos))
@@ -717,6 +689,7 @@ def _write_hdf5(demos: tuple[Demonstration, ...], path: Path, names: tuple[str, 
             for a in range(d.n_arms):
                 obs.create_dataset(f"robot{a}_eef_pos", data=d.poses[:, a, :3])
                 obs.create_dataset(f"robot{a}_eef_quat", data=d.poses[:, a, 3:][:, _XYZW_FROM_WXYZ])
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def _h5_get(h5py: Any, group: Any, name: str, kind: str, where: str) -> Any:
@@ -765,6 +738,7 @@ def _load_hdf5(path: Path) -> tuple[Demonstration, ...]:
     h5py = _import_h5py()
     if path.is_dir():
         raise DemonstrationError(f"{path}: is a directory, not an HDF5 file")
+    _check_regular_file(path)
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
