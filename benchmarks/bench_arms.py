@@ -50,6 +50,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from dereps.atomic import atomic_write_text  # noqa: E402
 from dereps.learn import LearnConfig, build_skill, config_for_method, learn  # noqa: E402
 from dereps.skill import condition_on_task  # noqa: E402
 
@@ -206,7 +207,7 @@ def main(argv: list[str] | None = None) -> str:
     text = table(eff, cost, args, time.perf_counter() - t0)
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
+    atomic_write_text(args.out, text)
     return text
 
 

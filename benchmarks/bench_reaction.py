@@ -42,6 +42,7 @@ import time  # noqa: E402
 from importlib import resources  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+from dereps.atomic import atomic_write_text  # noqa: E402
 from dereps.learn import config_for_method, learn  # noqa: E402
 
 COLUMNS = ("base_attitude_change_rad", "base_drift_m", "grip_error_m", "dock_error_m")
@@ -55,7 +56,7 @@ def task_file(task: str, weight: float, folder: Path) -> Path:
     if n != 1:
         raise SystemExit(f"{task}.toml has no single [reward] base_attitude_weight line")
     path = folder / f"{task}_w{weight:g}.toml"
-    path.write_text(new)
+    atomic_write_text(path, new)
     return path
 
 
@@ -120,7 +121,7 @@ def main(argv: list[str] | None = None) -> str:
     text = "\n".join(lines)
     print(text)
     if args.out is not None:
-        args.out.write_text(text)
+        atomic_write_text(args.out, text)
     return text
 
 

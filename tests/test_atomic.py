@@ -110,3 +110,23 @@ def test_dereps_demos_on_a_full_disk_keeps_the_old_set(tmp_path: Path, name: str
     after = {p: p.read_bytes() for p in sorted(tmp_path.rglob("*")) if p.is_file()}
     assert after == before
     assert [p.name for p in tmp_path.iterdir()] == [name]
+
+
+def test_a_figure_that_fails_to_save_keeps_the_previous_file(tmp_path: Path, monkeypatch) -> None:
+    from dereps.plots import reward_figure
+
+    header = ["update", "mean_reward", "sample_reward_mean", "sample_reward_ci95"]
+    rows = [[0.0, -1.0, float("nan"), float("nan")], [1.0, -0.5, -0.7, 0.1]]
+    path = reward_figure(tmp_path / "reward.png", header, rows)
+    before = path.read_bytes()
+    assert before.startswith(b"\x89PNG")
+
+    def full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", full)
+    with pytest.raises(OSError, match="No space left"):
+        reward_figure(path, header, rows[:1] * 2)
+    monkeypatch.undo()
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["reward.png"]

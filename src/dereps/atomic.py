@@ -38,6 +38,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "atomic_path",
+    "atomic_savefig",
     "npz_bytes",
     "replace_dir",
     "is_temporary",
@@ -55,7 +56,7 @@ def _file_mode() -> int:
 _MODE = _file_mode()
 
 #: Names of the temporaries this module creates (``.NAME.RANDOM.tmp`` / ``.tmpdir`` / ``.old``).
-_TEMP_NAME = re.compile(r"\..+\.[A-Za-z0-9_]+\.(tmp|tmpdir|old|link)")
+_TEMP_NAME = re.compile(r"\..+\.[A-Za-z0-9_]+\.(tmp|tmpdir|old|link)(\.[A-Za-z0-9]{1,8})?")
 
 
 def is_temporary(name: str) -> bool:
@@ -78,16 +79,18 @@ def fsync_dir(path: Path) -> None:
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
+def atomic_path(path: str | Path, *, keep_suffix: bool = False) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success it is fsync-ed and renamed over ``path``.
 
-    For writers that insist on a file name (ffmpeg, HDF5).  On any exception
-    (a full disk, an interrupt) the temporary is removed and ``path`` keeps
-    its previous content.
+    For writers that insist on a file name (ffmpeg).  On any exception (a
+    full disk, an interrupt) the temporary is removed and ``path`` keeps its
+    previous content.  ``keep_suffix`` ends the temporary's name with
+    ``path``'s suffix, for writers that choose the format by it.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    suffix = ".tmp" + (path.suffix if keep_suffix else "")
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
     os.close(fd)
     tmp = Path(name)
     try:
@@ -118,6 +121,14 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
 def atomic_write_text(path: str | Path, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_savefig(fig: Any, path: str | Path, **kwargs: Any) -> Path:
+    """``fig.savefig(path, **kwargs)`` (matplotlib), atomically; the format is ``path``'s suffix."""
+    path = Path(path)
+    buf = io.BytesIO()
+    fig.savefig(buf, format=path.suffix.lstrip(".").lower() or "png", **kwargs)
+    return atomic_write_bytes(path, buf.getvalue())
 
 
 def npz_bytes(arrays: Mapping[str, Any]) -> bytes:

@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from dereps.checkpoint import atomic_write_text
+from dereps.atomic import atomic_write_text
 from dereps.errors import BackendError, ConfigError, UnknownNameError
 from dereps.learn import METHODS, LearnConfig, build_skill, config_for_method, learn, shape_metrics
 

@@ -34,14 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from dereps.checkpoint import (
-    atomic_write_bytes,
-    atomic_write_text,
-    load_checkpoint,
-    npz_bytes,
-    previous_path,
-    save_checkpoint,
-)
+from dereps.atomic import atomic_write_bytes, atomic_write_text, npz_bytes
+from dereps.checkpoint import load_checkpoint, previous_path, save_checkpoint
 from dereps.demos.demonstration import Demonstration
 from dereps.errors import (
     BackendError,

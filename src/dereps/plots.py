@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from dereps.atomic import atomic_savefig
+
 __all__ = ["learning_figures", "reward_figure", "metrics_figure", "trajectory_figure"]
 
 
@@ -43,7 +45,7 @@ def reward_figure(path: Path, header: Sequence[str], rows: Sequence[Sequence[flo
     ax.set_title(title)
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    atomic_savefig(fig, path, dpi=120)
     plt.close(fig)
     return path
 
@@ -62,7 +64,7 @@ def metrics_figure(path: Path, header: Sequence[str], rows: Sequence[Sequence[fl
     ax.set_ylabel("metric of the mean (m or rad)")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    atomic_savefig(fig, path, dpi=120)
     plt.close(fig)
     return path
 
@@ -91,7 +93,7 @@ def trajectory_figure(path: Path, time: np.ndarray, demos: Sequence[Any], initia
         axes[-1, a].set_xlabel("time (s)")
     axes[0, 0].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    atomic_savefig(fig, path, dpi=110)
     plt.close(fig)
     return path
 

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from dereps.atomic import atomic_savefig
 from dereps.plots import _plt
 
 __all__ = ["bench_figures", "curves"]
@@ -68,7 +69,7 @@ def bench_figures(out: Path, results: dict[str, Any], records: dict[tuple[str, i
         ax.set_title(title + f" (median and IQR over {results['seeds']} seeds)", fontsize=9)
         ax.legend(fontsize=8)
         fig.tight_layout()
-        fig.savefig(out / name, dpi=120)
+        atomic_savefig(fig, out / name, dpi=120)
         plt.close(fig)
         paths.append(out / name)
 
@@ -92,7 +93,7 @@ def bench_figures(out: Path, results: dict[str, Any], records: dict[tuple[str, i
         ax.set_ylabel("sample mean reward (95 % CI)")
         ax.legend(fontsize=8)
         fig.tight_layout()
-        fig.savefig(out / "fig7b_sample_reward.png", dpi=120)
+        atomic_savefig(fig, out / "fig7b_sample_reward.png", dpi=120)
         plt.close(fig)
         paths.append(out / "fig7b_sample_reward.png")
 
@@ -105,7 +106,7 @@ def bench_figures(out: Path, results: dict[str, Any], records: dict[tuple[str, i
         ax.set_ylabel("updates to threshold")
         ax.axhline(U, color="0.5", ls=":", lw=0.8)
         fig.tight_layout()
-        fig.savefig(out / "fig7c_updates_box.png", dpi=120)
+        atomic_savefig(fig, out / "fig7c_updates_box.png", dpi=120)
         plt.close(fig)
         paths.append(out / "fig7c_updates_box.png")
 
@@ -126,7 +127,7 @@ def bench_figures(out: Path, results: dict[str, Any], records: dict[tuple[str, i
             ax.set_xlabel("policy update")
             ax.legend(fontsize=8)
         fig.tight_layout()
-        fig.savefig(out / "fig8_baselines.png", dpi=120)
+        atomic_savefig(fig, out / "fig8_baselines.png", dpi=120)
         plt.close(fig)
         paths.append(out / "fig8_baselines.png")
 
@@ -150,7 +151,7 @@ def bench_figures(out: Path, results: dict[str, Any], records: dict[tuple[str, i
             ax.set_ylabel("z (m)")
             ax.legend(fontsize=7)
         fig.tight_layout()
-        fig.savefig(out / "fig9_trajectories.png", dpi=120)
+        atomic_savefig(fig, out / "fig9_trajectories.png", dpi=120)
         plt.close(fig)
         paths.append(out / "fig9_trajectories.png")
     return paths

@@ -7,7 +7,7 @@ import io
 import numpy as np
 import pytest
 
-from dereps.checkpoint import npz_bytes
+from dereps.atomic import npz_bytes
 from dereps.errors import CheckpointError, ConfigError, InvalidInputError, NonFiniteRewardError
 from dereps.search.base import Optimizer
 from dereps.search.gaussian import Gaussian

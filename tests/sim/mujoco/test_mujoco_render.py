@@ -66,3 +66,38 @@ def test_render_errors(board_backend, renderer):
         Renderer(board_backend.render_model, 5000, 5000)
     with pytest.raises(InvalidInputError, match=r"\.gif or \.mp4"):
         save_video(None, 0, "clip.avi", backend=board_backend)
+
+
+@pytest.mark.parametrize("name", ["clip.gif", "clip.mp4", "frame.png"])
+def test_a_failed_write_keeps_the_previous_file(board_backend, renderer, dual_rig, tmp_path,
+                                                monkeypatch, name):
+    """Videos and frames go through the atomic writer: a full disk (or a kill) while
+    writing leaves the previous file whole and no temporary (they were written in place)."""
+    import os
+
+    if name.endswith(".mp4"):
+        pytest.importorskip("imageio_ffmpeg")
+    r = board_backend.execute(grasp_command(dual_rig))
+    path = tmp_path / name
+
+    def write() -> None:
+        if name.endswith(".png"):
+            save_png(render_frame(board_backend, rollout=r, width=320, height=240,
+                                  renderer=renderer), path)
+        else:
+            save_video(r, 0, path, backend=board_backend, fps=1.0, width=160, height=120)
+
+    path.write_bytes(b"the previous file")
+
+    def full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", full)
+    with pytest.raises(OSError, match="No space left"):
+        write()
+    monkeypatch.undo()
+    assert path.read_bytes() == b"the previous file"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name]
+    write()
+    assert path.stat().st_size > 1000
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name]

@@ -31,6 +31,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from dereps.atomic import atomic_path, atomic_write_bytes
 from dereps.errors import BackendError, InvalidInputError, UnknownNameError
 from dereps.sim.mujoco.scene import FINGER_OPEN, SceneLayout, official_to_asset
 from dereps.sim.rollout import Rollout
@@ -298,10 +299,7 @@ def save_png(image: NDArray[np.uint8], path: str | os.PathLike) -> Path:
     img = np.asarray(image)
     if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
         raise InvalidInputError(f"image must be (H, W, 3) uint8, got {img.shape} {img.dtype}")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    iio.imwrite(path, img, extension=".png")
-    return path
+    return atomic_write_bytes(Path(path), iio.imwrite("<bytes>", img, extension=".png"))
 
 
 def save_video(
@@ -367,12 +365,12 @@ def save_video(
                                              rollout.step_at(t), q0)
             mujoco.mj_forward(model, data)
             frames.append(r.render(data, camera))
-    path.parent.mkdir(parents=True, exist_ok=True)
+    # atomic: a full disk or a kill leaves the previous file, never a truncated one
     if suffix == ".gif":
-        iio.imwrite(path, np.stack(frames), extension=".gif", duration=1000.0 / fps, loop=0)
-    else:
-        with iio2.get_writer(path, fps=fps, codec="libx264", quality=7,
-                             macro_block_size=8) as w:
-            for f in frames:
-                w.append_data(f)  # type: ignore[attr-defined]
+        return atomic_write_bytes(path, iio.imwrite("<bytes>", np.stack(frames), extension=".gif",
+                                                    duration=1000.0 / fps, loop=0))
+    with atomic_path(path, keep_suffix=True) as tmp, \
+            iio2.get_writer(tmp, fps=fps, codec="libx264", quality=7, macro_block_size=8) as w:
+        for f in frames:
+            w.append_data(f)  # type: ignore[attr-defined]
     return path
