@@ -234,3 +234,32 @@ def test_a_checkpoint_with_the_rng_state_is_written_after_every_update(tmp_path:
 
     learn(_cfg(), out, figures=False, progress=check)
     assert seen == [1, 2, 3, 4, 5]
+
+
+_BAD_VALUES = ["7", None, float("inf"), -1, True, [1], {"a": 1}, 2**70, 1.5]
+
+
+@pytest.mark.parametrize("key", ["updates", "n_rollouts", "first_success", "max_kl", "wall_s",
+                                 "rng", "config", "task_sha256", "demos_sha256"])
+def test_checkpoint_meta_of_a_wrong_type_or_range_is_refused(tmp_path: Path, finished: Path,
+                                                             key: str) -> None:
+    """A checkpoint with a valid checksum whose meta values are strings, null, inf (1e400
+    in the JSON), negative, booleans or containers: CheckpointError naming the field,
+    before anything is written (they gave tracebacks or garbage in summary.json)."""
+    ck = finished / "checkpoint.npz"
+    state, meta = load_checkpoint(ck)
+    for i, value in enumerate(_BAD_VALUES):
+        if key == "first_success" and value is None:
+            continue  # valid: never reached the threshold
+        if key in ("max_kl", "wall_s") and value in (1.5, 2**70):
+            continue  # valid
+        if key in ("rng", "task_sha256", "demos_sha256") and isinstance(value, str):
+            continue
+        out = tmp_path / f"run{i}"
+        out.mkdir()
+        save_checkpoint(out / "checkpoint.npz", state, {**meta, key: value})
+        with pytest.raises(CheckpointError, match=f"meta field '{key}'|lacks '{key}'|"
+                           "different configuration") as info:
+            learn(_cfg(), out, resume=True, figures=False)
+        assert "\n" not in str(info.value)
+        assert sorted(p.name for p in out.iterdir()) == ["checkpoint.npz"], value

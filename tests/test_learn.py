@@ -496,3 +496,111 @@ def test_the_learning_loop_runs_with_one_blas_thread() -> None:
         after = {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
     assert seen and all(s <= {1} for s in seen)
     assert after <= {2}  # restored afterwards
+
+
+# ------------------------------------------------------- data the user owns
+def test_force_deletes_only_dereps_figures_and_never_follows_a_figures_link(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    learn(cfg(max_updates=2), out, figures=True)
+    figdir = out / "figures"
+    ours = sorted(p.name for p in figdir.iterdir())
+    assert "reward.png" in ours
+    (figdir / "my_plot.png").write_bytes(b"mine")
+    (figdir / ".reward.png.abc123.tmp").write_bytes(b"a killed write")
+    learn(cfg(max_updates=2, seed=4), out, force=True, figures=False)
+    assert sorted(p.name for p in figdir.iterdir()) == ["my_plot.png"]
+    assert (figdir / "my_plot.png").read_bytes() == b"mine"
+    # a `figures` link out of the run directory: refused, its target untouched
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "reward.png").write_bytes(b"not dereps'")
+    (figdir / "my_plot.png").rename(elsewhere / "my_plot.png")
+    figdir.rmdir()
+    figdir.symlink_to(elsewhere)
+    before = sorted(p.name for p in out.iterdir())
+    for kw in ({"force": True}, {"resume": True}):
+        with pytest.raises(OutputDirError, match="figures is a symbolic link"):
+            learn(cfg(max_updates=2, seed=4), out, figures=True, **kw)
+    assert sorted(p.name for p in elsewhere.iterdir()) == ["my_plot.png", "reward.png"]
+    assert (elsewhere / "reward.png").read_bytes() == b"not dereps'"
+    assert sorted(p.name for p in out.iterdir()) == before
+
+
+@pytest.mark.parametrize("dangling", [True, False])
+def test_a_lock_link_is_refused_and_its_target_never_created(tmp_path: Path, dangling: bool) -> None:
+    out = tmp_path / "run"
+    out.mkdir()
+    target = tmp_path / "outside.lock"
+    if not dangling:
+        target.write_text("a file of the user's")
+    (out / ".lock").symlink_to(target)
+    with pytest.raises(OutputDirError, match=r"\.lock is a symbolic link"):
+        learn(cfg(max_updates=2), out, figures=False, force=True)
+    assert target.exists() != dangling
+    if not dangling:
+        assert target.read_text() == "a file of the user's"
+    assert sorted(p.name for p in out.iterdir()) == [".lock"]
+
+
+# ------------------------------------------------------- resume continues the same run
+def _task_file(path: Path) -> Path:
+    """The packaged assembly task as a file of the user's."""
+    from importlib import resources
+
+    path.write_text(resources.files("dereps.tasks").joinpath("assembly.toml").read_text())
+    return path
+
+
+def test_resume_with_an_edited_task_file_is_refused(tmp_path: Path) -> None:
+    task = _task_file(tmp_path / "mine.toml")
+    out = tmp_path / "run"
+    learn(cfg(max_updates=2, task=str(task)), out, figures=False)
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    task.write_text(task.read_text().replace("[task]", "[task]\n# edited", 1))
+    with pytest.raises(DerepsError, match="differs from the one the checkpoint was written with"):
+        learn(cfg(max_updates=3, task=str(task)), out, resume=True, figures=False)
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+
+
+def test_resume_accepts_the_same_files_under_another_path(tmp_path: Path, monkeypatch) -> None:
+    """Task file and demonstrations are identified by their bytes, not their path."""
+    from dereps.demos.io import save_demonstrations
+    from dereps.skill import synthesize_demos
+    from dereps.tasks.spec import load_task
+
+    task = _task_file(tmp_path / "mine.toml")
+    demos = save_demonstrations(synthesize_demos(load_task(str(task)), np.random.default_rng(1), 4),
+                                tmp_path / "demos.npz")
+    whole = tmp_path / "whole"
+    learn(cfg(max_updates=4, task=str(task), demos=str(demos)), whole, figures=False)
+    out = tmp_path / "run"
+    monkeypatch.chdir(tmp_path)
+    learn(cfg(max_updates=2, task="mine.toml", demos="demos.npz"), out, figures=False)
+    res = learn(cfg(max_updates=4, task=str(task), demos=str(demos)), out, resume=True,
+                figures=False)
+    assert res.updates == 4
+    for name in ("history.csv", "policy.npz", "trajectory.npz"):
+        assert (out / name).read_bytes() == (whole / name).read_bytes(), name
+
+
+def test_while_a_finished_run_continues_there_is_no_summary(tmp_path: Path) -> None:
+    """summary.json means "every other output is complete": a finished run continued with a
+    larger budget loses it until the new end, so a kill never leaves a stale one."""
+    out = tmp_path / "run"
+    learn(cfg(max_updates=2), out, figures=False)
+    assert (out / "summary.json").is_file()
+    seen = []
+
+    class Killed(Exception):
+        pass
+
+    def watch(update: int, row: dict) -> None:
+        seen.append((update, (out / "summary.json").exists()))
+        if update == 3:
+            raise Killed
+
+    with pytest.raises(Killed):
+        learn(cfg(max_updates=5), out, resume=True, figures=False, progress=watch)
+    assert seen == [(3, False)] and not (out / "summary.json").exists()
+    res = learn(cfg(max_updates=5), out, resume=True, figures=False)
+    assert json.loads((out / "summary.json").read_text())["updates"] == res.updates == 5

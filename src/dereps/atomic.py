@@ -42,6 +42,7 @@ __all__ = [
     "npz_bytes",
     "replace_dir",
     "is_temporary",
+    "fsync_dir",
     "temporary_dir",
 ]
 

@@ -22,7 +22,7 @@ import csv
 import hashlib
 import io
 import json
-import os
+import math
 import signal
 import sys
 import threading
@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from dereps.atomic import atomic_write_bytes, atomic_write_text, npz_bytes
+from dereps.atomic import atomic_write_bytes, atomic_write_text, fsync_dir, is_temporary, npz_bytes
 from dereps.checkpoint import load_checkpoint, previous_path, save_checkpoint
 from dereps.demos.demonstration import Demonstration
 from dereps.errors import (
@@ -47,11 +47,12 @@ from dereps.errors import (
     TaskFileError,
     UnknownNameError,
 )
+from dereps.lock import directory_lock
 from dereps.promp import GaussianBasis, ProMP
 from dereps.search import REPS, BufferConfig, ExpandedSearch, Gaussian, Optimizer, REPSConfig
 from dereps.skill import Skill, broad_prior, synthesize_demos
 from dereps.tasks.reward import Evaluation, check_thresholds, metric_names
-from dereps.tasks.spec import TaskSpec, load_task
+from dereps.tasks.spec import TaskSpec, load_task, task_digest
 
 __all__ = [
     "LearnConfig",
@@ -475,6 +476,13 @@ def _check_out_dir(out: Path, resume: bool, force: bool) -> None:
                           "overwrites it; pass one of them")
     if out.exists() and not out.is_dir():
         raise OutputDirError(f"output directory {out} exists and is not a directory")
+    figdir = out / "figures"
+    if figdir.is_symlink() or (figdir.exists() and not figdir.is_dir()):
+        raise OutputDirError(
+            f"{figdir} is {'a symbolic link' if figdir.is_symlink() else 'not a directory'}; "
+            "dereps writes its figures there and does not follow links out of the output "
+            "directory (remove it or choose another --out)"
+        )
     ckpt = out / "checkpoint.npz"
     if resume:
         if not ckpt.is_file() and not previous_path(ckpt).is_file():
@@ -491,13 +499,21 @@ def _check_out_dir(out: Path, resume: bool, force: bool) -> None:
 
 
 def _clear_run(out: Path) -> None:
-    """Delete the files of a previous run in ``out`` (only dereps' own files)."""
+    """Delete the files of a previous run in ``out``: only the names dereps writes.
+
+    The user's own files (in ``out`` or ``out/figures``) are kept, and a
+    ``figures`` link is never followed (:func:`_check_out_dir` refuses one).
+    """
+    from dereps.plots import is_figure_name
+
     for name in OUTPUT_FILES:
         (out / name).unlink(missing_ok=True)
     figdir = out / "figures"
-    if figdir.is_dir():
-        for f in figdir.glob("*.png"):
-            f.unlink(missing_ok=True)
+    if figdir.is_dir() and not figdir.is_symlink():
+        for f in figdir.iterdir():
+            own = f.name if not is_temporary(f.name) else f.name[1:].rsplit(".", 2)[0]
+            if is_figure_name(own):  # a figure, or a temporary of one
+                f.unlink(missing_ok=True)
         with contextlib.suppress(OSError):
             figdir.rmdir()  # only if empty: never delete a user's files
 
@@ -505,31 +521,9 @@ def _clear_run(out: Path) -> None:
 def _remove_stale_temporaries(out: Path) -> None:
     """Temporary files left by a process killed in the middle of an atomic write."""
     for name in OUTPUT_FILES:
-        for f in out.glob(f".{name}.*.tmp"):
-            f.unlink(missing_ok=True)
-        for f in out.glob(f".{name}.*.link"):
-            f.unlink(missing_ok=True)
-
-
-@contextlib.contextmanager
-def _run_lock(out: Path) -> Iterator[None]:
-    """An exclusive advisory lock on ``out/.lock``: one writer per run directory."""
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - not POSIX
-        yield
-        return
-    fd = os.open(out / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise OutputDirError(
-                f"output directory {out} is in use by another dereps process"
-            ) from None
-        yield
-    finally:
-        os.close(fd)  # releases the lock
+        for f in out.glob(f".{name}.*"):
+            if is_temporary(f.name):
+                f.unlink(missing_ok=True)
 
 
 @contextlib.contextmanager
@@ -715,9 +709,14 @@ def _load_resume_state(ckpt_path: Path, config: LearnConfig) -> tuple[dict[str, 
             f"warning: {exc}; resuming from the previous checkpoint {prev.name} "
             f"(update {int(state.get('search.updates', -1))})\n"
         )
-    # the budget may change: a run is a prefix of a longer one (nothing else depends on it)
-    free = ("threads", "max_updates")
-    saved = {k: v for k, v in meta.get("config", {}).items() if k not in free}
+    _check_meta(meta, ckpt_path)
+    # the budget may change: a run is a prefix of a longer one (nothing else depends on
+    # it); the task and the demonstrations are compared by their content (SHA-256), so
+    # the same files under another path (absolute or relative) are the same run
+    free = {"threads", "max_updates"}
+    free |= {"task"} if "task_sha256" in meta else set()
+    free |= {"demos"} if "demos_sha256" in meta else set()
+    saved = {k: v for k, v in meta["config"].items() if k not in free}
     now = {k: v for k, v in config.to_json().items() if k not in free}
     if saved != now:
         diff = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
@@ -725,18 +724,61 @@ def _load_resume_state(ckpt_path: Path, config: LearnConfig) -> tuple[dict[str, 
             f"the checkpoint was written with a different configuration ({', '.join(diff)}); "
             "resume with the same options"
         )
-    for key in ("rng", "first_success", "max_kl", "n_rollouts", "wall_s"):
-        if key not in meta:
-            raise CheckpointError(f"checkpoint {ckpt_path} lacks {key!r}; it was not written by learn()")
     if "history" not in state:
         raise CheckpointError(f"checkpoint {ckpt_path} lacks the history; it was not written by learn()")
-    done = int(meta.get("updates", 0))
+    done = meta["updates"]
     if config.max_updates < done:
         raise CheckpointError(
             f"the checkpoint is at update {done}; resume with max_updates >= {done} "
             f"(got {config.max_updates})"
         )
     return state, meta
+
+
+#: Type and range of every checkpoint meta field learn() writes (None: may be null).
+_META_INTS = {"updates": False, "n_rollouts": False, "first_success": True}
+_META_FLOATS = ("max_kl", "wall_s")
+_META_STRINGS = {"rng": True, "demos_sha256": False, "task_sha256": False}  # required?
+_INT_MAX = 2**63 - 1
+
+
+def _check_meta(meta: Mapping[str, Any], path: Path) -> None:
+    """Refuse checkpoint metadata with a missing field, a wrong type or an out-of-range value.
+
+    The checksum proves only that the file is what some writer wrote; this
+    makes sure it is what :func:`learn` writes, before any value is used.
+
+    Raises
+    ------
+    CheckpointError
+        Naming the field, its value and what it must be.
+    """
+    def bad(key: str, what: str) -> CheckpointError:
+        shown = repr(meta.get(key))
+        shown = shown if len(shown) <= 60 else shown[:57] + "..."
+        return CheckpointError(f"checkpoint {path}: meta field {key!r} = {shown} must be {what}; "
+                               "it was not written by learn()")
+
+    for key in ("config", *_META_INTS, *_META_FLOATS, "rng"):
+        if key not in meta:
+            raise CheckpointError(f"checkpoint {path} lacks {key!r}; it was not written by learn()")
+    if not isinstance(meta["config"], dict):
+        raise bad("config", "a table of the run's options")
+    for key, nullable in _META_INTS.items():
+        v = meta[key]
+        if v is None and nullable:
+            continue
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= _INT_MAX:
+            raise bad(key, f"an integer in [0, {_INT_MAX}]" + (" or null" if nullable else ""))
+    if meta["first_success"] is not None and meta["first_success"] > meta["updates"]:
+        raise bad("first_success", f"at most the update count ({meta['updates']}) or null")
+    for key in _META_FLOATS:
+        v = meta[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise bad(key, "a finite number >= 0")
+    for key, required in _META_STRINGS.items():
+        if (required or key in meta) and not isinstance(meta.get(key), str):
+            raise bad(key, "a string")
 
 
 def _learn(
@@ -762,10 +804,16 @@ def _learn(
     skill, demo_promp, demos_used, prior = build_skill(config, demos)
     task = skill.task
     digest = _demos_digest(demos_used)
+    task_sha = task_digest(config.task)
     if state is not None and meta.get("demos_sha256", digest) != digest:
         raise CheckpointError(
             "the demonstrations differ from those the checkpoint was written with; "
             "resume with the same demonstrations"
+        )
+    if state is not None and meta.get("task_sha256", task_sha) != task_sha:
+        raise CheckpointError(
+            f"the task {config.task!r} differs from the one the checkpoint was written with "
+            "(its file was edited); resume with the same task file"
         )
     search = config.make_optimizer(prior, demo_promp.demo_weights, skill.task.reward_supremum)
     if state is not None:
@@ -829,7 +877,7 @@ def _learn(
     # Validated: now (and only now) the output directory is touched.
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        stack.enter_context(_run_lock(out))
+        stack.enter_context(directory_lock(out))
         if not resume and not force:
             # again, under the lock: another run may have started here while this one was
             # being validated (the first check cannot hold a lock: it must write nothing)
@@ -837,6 +885,9 @@ def _learn(
         if force:
             _clear_run(out)
         _remove_stale_temporaries(out)
+        if resume:  # summary.json means "every other output is complete": not while resuming
+            (out / "summary.json").unlink(missing_ok=True)
+            fsync_dir(out)
 
     def save() -> None:
         if out is None or ckpt_path is None:
@@ -848,7 +899,7 @@ def _learn(
                 "config": config.to_json(), "rng": json.dumps(search_rng.bit_generator.state),
                 "first_success": first_success, "max_kl": max_kl, "n_rollouts": n_rollouts,
                 "wall_s": wall_before + _time.perf_counter() - t_start, "demos_sha256": digest,
-                "updates": search.updates,
+                "task_sha256": task_sha, "updates": search.updates,
             })
             atomic_write_text(out / "history.csv", _csv_text(header, rows))
 

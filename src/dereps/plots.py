@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -16,7 +17,15 @@ import numpy as np
 
 from dereps.atomic import atomic_savefig
 
-__all__ = ["learning_figures", "reward_figure", "metrics_figure", "trajectory_figure"]
+__all__ = ["learning_figures", "reward_figure", "metrics_figure", "trajectory_figure",
+           "is_figure_name"]
+
+_FIGURE_NAME = re.compile(r"(reward|metrics|trajectories)\.png|skill_t[0-9]+\.[0-9]{2}s\.png")
+
+
+def is_figure_name(name: str) -> bool:
+    """Whether ``name`` is one :func:`learning_figures` writes (``--force`` deletes only those)."""
+    return _FIGURE_NAME.fullmatch(name) is not None
 
 
 def _plt() -> Any:
