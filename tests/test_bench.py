@@ -32,7 +32,7 @@ from dereps.bench import (
     strict_json,
     summarise,
 )
-from dereps.errors import ConfigError, DerepsError, TaskFileError, UnknownNameError
+from dereps.errors import ConfigError, DerepsError, OutputDirError, TaskFileError, UnknownNameError
 from dereps.tasks.spec import builtin_tasks
 
 # one xdist worker for the module: its fixtures (runs of the real CLI) are computed once
@@ -506,3 +506,85 @@ def test_sigterm_stops_the_workers_and_keeps_finished_runs(tmp_path: Path) -> No
     while any(_alive(w) for w in workers) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not any(_alive(w) for w in workers)
+
+
+# ------------------------------------------------------- data the user owns
+def test_a_benchmark_made_with_other_options_is_refused_and_force_overwrites_it(
+        bench_dir: Path, tmp_path: Path) -> None:
+    import shutil
+
+    out = tmp_path / "b"
+    shutil.copytree(bench_dir, out)
+    (out / "notes.txt").write_text("mine")
+    (out / "runs" / "reps" / "my_analysis.json").write_text("{}")
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    other = tiny(methods=("reps",), seeds=1, max_updates=MAX_UPDATES - 1)
+    with pytest.raises(OutputDirError, match=r"holds a benchmark made with other options "
+                       r"\(results.json: max_updates 3\); pass --force"):
+        run_bench(other, out, figures=False)
+    args = list(ARGS)
+    args[args.index("--max-updates") + 1] = str(MAX_UPDATES - 1)
+    r = cli(*args, "--out", str(out))
+    assert r.returncode == 2 and r.stderr.startswith("error: benchmark directory"), r.stderr
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    # the same task name with an edited task file is another benchmark too
+    (out / "results.json").unlink()
+    with pytest.raises(OutputDirError, match="task_sha256"):
+        run_bench(tiny(task=str(_edited_task(tmp_path))), out, figures=False)
+    shutil.copy(bench_dir / "results.json", out / "results.json")
+    res = run_bench(other, out, figures=False, force=True)
+    assert res["max_updates"] == MAX_UPDATES - 1
+    left = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+    assert left == [".lock", "notes.txt", "results.json", "results.md", "runs/reps/my_analysis.json",
+                    "runs/reps/seed000.json"]
+    assert json.loads((out / "runs/reps/seed000.json").read_text())["spec"]["max_updates"] == 2
+
+
+def _edited_task(folder: Path) -> Path:
+    from importlib import resources
+
+    text = resources.files("dereps.tasks").joinpath("assembly.toml").read_text()
+    path = folder / "assembly.toml"
+    path.write_text(text.replace("[task]", "[task]\n# edited", 1))
+    return path
+
+
+def test_a_second_benchmark_in_the_same_directory_is_refused(tmp_path: Path) -> None:
+    import fcntl
+
+    out = tmp_path / "b"
+    out.mkdir()
+    fd = os.open(out / ".lock", os.O_RDWR | os.O_CREAT)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # "another benchmark" is writing here
+        with pytest.raises(OutputDirError, match="benchmark directory .* is in use by another"):
+            run_bench(tiny(methods=("reps",), seeds=1), out, figures=False)
+    finally:
+        os.close(fd)
+    assert sorted(p.name for p in out.iterdir()) == [".lock"]
+    (out / ".lock").unlink()
+    (out / ".lock").symlink_to(tmp_path / "elsewhere")
+    with pytest.raises(OutputDirError, match=r"\.lock is a symbolic link"):
+        run_bench(tiny(methods=("reps",), seeds=1), out, figures=False)
+    assert not (tmp_path / "elsewhere").exists()
+
+
+def test_a_run_record_that_parses_but_lacks_a_key_is_run_again(
+        bench_dir: Path, undisturbed, tmp_path: Path) -> None:
+    import shutil
+
+    out = tmp_path / "b"
+    shutil.copytree(bench_dir, out)
+    damaged = _run_path(out, "reps", 1)
+    rec = json.loads(damaged.read_text())
+    del rec["metrics"]
+    damaged.write_text(json.dumps(rec))
+    other = _run_path(out, "dereps", 0)
+    rec = json.loads(other.read_text())
+    rec["history"] = "rows"
+    other.write_text(json.dumps(rec))
+    r = cli(*ARGS, "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert f"warning: run file {damaged} is damaged (it lacks 'metrics'); running it again" in r.stderr
+    assert f"warning: run file {other} is damaged ('history' is str); running it again" in r.stderr
+    assert comparable(json.loads((out / "results.json").read_text())) == comparable(undisturbed)

@@ -36,8 +36,9 @@ import json
 import os
 import re
 import signal
+import sys
 import time as _time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -45,8 +46,9 @@ from typing import Any
 import numpy as np
 
 from dereps.atomic import atomic_write_text
-from dereps.errors import BackendError, ConfigError, UnknownNameError
+from dereps.errors import BackendError, ConfigError, OutputDirError, UnknownNameError
 from dereps.learn import METHODS, LearnConfig, build_skill, config_for_method, learn, shape_metrics
+from dereps.lock import directory_lock
 
 __all__ = ["BENCH_METHODS", "BenchConfig", "run_one", "run_bench", "summarise", "aggregate"]
 
@@ -437,26 +439,154 @@ def _executor(config: BenchConfig) -> _LocalExecutor | _RayExecutor:
     return _LocalExecutor(config.workers)
 
 
+def _record_problem(rec: Any) -> str | None:
+    """What makes a parsed run record unusable by the statistics and figures, or None."""
+    if not isinstance(rec, dict):
+        return f"it holds a JSON {type(rec).__name__}, not a run record"
+    need: dict[str, tuple[type, ...]] = {
+        "spec": (dict,), "seed": (int,), "updates": (int,), "rollouts": (int, float),
+        "success": (bool,), "metrics": (dict,), "shape": (dict,), "history": (dict,),
+        "updates_to_threshold": (int, type(None)), "wall_s": (int, float, type(None)),
+        "reward": (int, float, type(None)), "max_kl": (int, float, type(None)),
+        "trajectory": (list, type(None)),
+    }
+    for key, types in need.items():
+        if key not in rec:
+            return f"it lacks {key!r}"
+        v = rec[key]
+        if not isinstance(v, types) or (isinstance(v, bool) and bool not in types):
+            return f"{key!r} is {type(v).__name__}"
+    h = rec["history"]
+    if not (isinstance(h.get("header"), list) and isinstance(h.get("rows"), list)
+            and all(isinstance(r, list) and len(r) == len(h["header"]) for r in h["rows"])):
+        return "its 'history' is not a header and rows of that length"
+    for key in ("metrics", "shape"):
+        if not all(isinstance(v, (int, float, type(None))) and not isinstance(v, bool)
+                   for v in rec[key].values()):
+            return f"{key!r} holds a value that is not a number"
+    return None
+
+
 def _load_record(path: Path, spec: dict[str, Any]) -> dict[str, Any] | None:
-    """A finished run's record, or None (missing, unreadable, other spec, or failed)."""
+    """A finished run's record, or None (missing, unreadable, damaged, other spec, or failed).
+
+    An unreadable or damaged record (one that parses but lacks a key or has
+    a key of the wrong type) is reported on stderr and the run is run again.
+    """
     if not path.is_file():
         return None
     try:
         rec = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None  # unreadable: run again
-    if not isinstance(rec, dict) or rec.get("spec") != spec or "error" in rec:
-        return None  # another benchmark's run, or a failure worth retrying
+    except (OSError, ValueError) as exc:
+        sys.stderr.write(f"warning: run file {path} is unreadable ({_describe(exc)}); "
+                         "running it again\n")
+        return None
+    if isinstance(rec, dict) and "error" in rec and rec.get("spec") == spec:
+        return None  # a failure worth retrying
+    problem = _record_problem(rec)
+    if problem is not None:
+        sys.stderr.write(f"warning: run file {path} is damaged ({problem}); running it again\n")
+        return None
+    if rec["spec"] != spec:
+        return None  # another benchmark's run (refused by _check_bench_dir unless --force)
     return rec
 
 
+#: Files of a benchmark directory besides ``runs/METHOD/seedNNN.json``.
+RESULT_FILES = ("results.json", "results.md")
+_RUN_FILE = re.compile(r"seed[0-9]{3,}\.json")
+#: Options of a benchmark that its ``results.json`` records and that its runs depend on.
+_RESULT_OPTIONS = ("task", "backend", "max_updates", "rollouts", "kl_bound")
+
+
+def _run_files(out: Path) -> list[Path]:
+    """The run records under ``out/runs`` (only dereps' own names)."""
+    root = out / "runs"
+    if not root.is_dir() or root.is_symlink():
+        return []
+    return sorted(f for d in root.iterdir() if d.is_dir() and not d.is_symlink()
+                  for f in d.iterdir() if _RUN_FILE.fullmatch(f.name))
+
+
+def _other_benchmark(out: Path, config: BenchConfig, specs: list[dict[str, Any]]) -> str | None:
+    """Why ``out`` holds a benchmark made with other options (None: it does not). Reads only."""
+    base = {k: v for k, v in specs[0].items() if k not in ("method", "seed")}
+    res_path = out / "results.json"
+    if res_path.exists():
+        try:
+            res = json.loads(res_path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            res = None
+        if not isinstance(res, dict) or not all(k in res for k in _RESULT_OPTIONS):
+            return f"{res_path} was not written by dereps bench"
+        mine = {k: getattr(config, k) for k in _RESULT_OPTIONS}
+        diff = [k for k in _RESULT_OPTIONS if res[k] != mine[k]]
+        if diff:
+            return "results.json: " + ", ".join(f"{k} {res[k]!r}" for k in diff)
+    for f in _run_files(out):
+        try:
+            rec = json.loads(f.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue  # damaged: run again
+        spec = rec.get("spec") if isinstance(rec, dict) else None
+        if not isinstance(spec, dict):
+            continue
+        diff = sorted(k for k in set(base) | (set(spec) - {"method", "seed"})
+                      if spec.get(k) != base.get(k))
+        if diff:
+            return f"{f.relative_to(out)}: {', '.join(diff)}"
+    return None
+
+
+def _check_bench_dir(out: Path, config: BenchConfig, specs: list[dict[str, Any]],
+                     force: bool) -> None:
+    """Refuse a directory that holds another benchmark unless ``force`` (reads only)."""
+    if out.exists() and not out.is_dir():
+        raise OutputDirError(f"benchmark directory {out} exists and is not a directory")
+    if force or not out.is_dir():
+        return
+    why = _other_benchmark(out, config, specs)
+    if why is not None:
+        raise OutputDirError(
+            f"benchmark directory {out} holds a benchmark made with other options ({why}); "
+            "pass --force to overwrite it, or choose another --out (the same options "
+            "continue it)"
+        )
+
+
+def _clear_bench(out: Path) -> None:
+    """Delete a previous benchmark's files in ``out``: only the names dereps writes."""
+    from dereps.plots_bench import BENCH_FIGURES
+
+    for f in _run_files(out):
+        f.unlink(missing_ok=True)
+    root = out / "runs"
+    if root.is_dir() and not root.is_symlink():
+        for d in root.iterdir():
+            with contextlib.suppress(OSError):
+                d.rmdir()  # only if empty: never delete a user's files
+    for name in (*RESULT_FILES, *BENCH_FIGURES):
+        (out / name).unlink(missing_ok=True)
+
+
 def run_bench(config: BenchConfig, out: str | Path, *, progress: bool = False,
-              command: str | None = None, figures: bool = True) -> dict[str, Any]:
+              command: str | None = None, figures: bool = True, force: bool = False) -> dict[str, Any]:
     """Run (or complete) a benchmark in ``out`` and write its results and figures.
 
     Finished runs already in ``out/runs`` (same spec) are not run again; a
-    run recorded as failed is. Each run that raises is retried once; a run
-    that fails twice is kept with an ``"error"`` entry.
+    run recorded as failed, or whose file is damaged, is. Each run that
+    raises is retried once; a run that fails twice is kept with an
+    ``"error"`` entry.  ``out`` is locked while the benchmark writes (a
+    second benchmark there is refused), and a directory that holds a
+    benchmark made with other options (task file bytes included) is refused
+    unless ``force``, which deletes that benchmark's files (only the names
+    dereps writes) and runs every run again.
+
+    Raises
+    ------
+    OutputDirError
+        ``out`` is a file, is in use by another benchmark, or holds one made
+        with other options (without ``force``).
 
     Returns
     -------
@@ -464,75 +594,92 @@ def run_bench(config: BenchConfig, out: str | Path, *, progress: bool = False,
         The content of ``results.json``.
     """
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"benchmark directory {out} exists and is not a directory")
     specs = config.specs()
+    _check_bench_dir(out, config, specs, force)
     paths = {(s["method"], s["seed"]): _run_path(out, s["method"], s["seed"]) for s in specs}
     records: dict[tuple[str, int], dict[str, Any]] = {}
     todo = []
     for spec in specs:
         key = (spec["method"], spec["seed"])
-        rec = _load_record(paths[key], spec)
+        rec = None if force else _load_record(paths[key], spec)
         if rec is not None:
             records[key] = rec
         else:
             todo.append(spec)
-    if todo:
-        with _single_threaded_blas():
-            ex = _executor(config)  # a Ray cluster that cannot be reached: nothing written yet
-            pending: dict[Any, _Attempt] = {}
-            isolation: list[_Attempt] = []  # runs caught in a pool another run broke
-            bar = _bar(len(specs), len(records)) if progress else None
+    with contextlib.ExitStack() as stack:
+        def claim() -> None:
+            """Lock ``out`` (one benchmark at a time), check again under the lock, clear."""
+            out.mkdir(parents=True, exist_ok=True)
+            stack.enter_context(directory_lock(out, "benchmark directory"))
+            _check_bench_dir(out, config, specs, force)  # another may have written meanwhile
+            if force:
+                _clear_bench(out)
 
-            def launch(a: _Attempt) -> None:
-                pending[ex.submit(a.spec, isolated=a.isolated)] = a
-
-            aborted = True
+        if todo:
+            _run_todo(config, todo, paths, records, len(specs), progress, claim)
+        else:
+            claim()
+        results = strict_json(aggregate(config, records))
+        results["command"] = command or ""
+        atomic_write_text(out / "results.json", json.dumps(results, indent=1, allow_nan=False) + "\n")
+        atomic_write_text(out / "results.md", results_markdown(results))
+        if figures:
             try:
-                out.mkdir(parents=True, exist_ok=True)
-                for spec in todo:
-                    launch(_Attempt(spec))
-                while pending or isolation:
-                    if isolation and not any(a.isolated for a in pending.values()):
-                        launch(isolation.pop(0))  # one at a time: a failure there is its own
-                    for fut in ex.wait(list(pending)):
-                        a = pending.pop(fut)
-                        spec = a.spec
-                        try:
-                            rec = ex.result(fut)
-                        except Exception as exc:  # a run failed: retry once, then report
-                            if not a.isolated and ex.unattributed(exc):
-                                isolation.append(dataclasses.replace(a, runs=a.runs + 1, isolated=True))
-                                continue
-                            if a.failures < 1:
-                                launch(dataclasses.replace(a, runs=a.runs + 1, failures=1))
-                                continue
-                            rec = _failed_record(spec, exc)
-                        rec["spec"] = spec
-                        rec["attempts"] = a.runs
-                        key = (spec["method"], spec["seed"])
-                        rec = strict_json(rec)
-                        atomic_write_text(paths[key], json.dumps(rec, allow_nan=False) + "\n")
-                        records[key] = rec
-                        if bar is not None:
-                            bar[0].update(bar[1], advance=1)
-                aborted = False
-            finally:
-                ex.shutdown(abort=aborted)
-                if bar is not None:
-                    bar[0].stop()
-    results = strict_json(aggregate(config, records))
-    results["command"] = command or ""
-    atomic_write_text(out / "results.json", json.dumps(results, indent=1, allow_nan=False) + "\n")
-    atomic_write_text(out / "results.md", results_markdown(results))
-    if figures:
-        try:
-            from dereps import plots_bench
+                from dereps import plots_bench
 
-            plots_bench.bench_figures(out, results, records)
-        except ImportError:  # matplotlib is an extra
-            pass
+                plots_bench.bench_figures(out, results, records)
+            except ImportError:  # matplotlib is an extra
+                pass
     return results
+
+
+def _run_todo(config: BenchConfig, todo: list[dict[str, Any]], paths: dict[tuple[str, int], Path],
+              records: dict[tuple[str, int], dict[str, Any]], total: int, progress: bool,
+              claim: Callable[[], None]) -> None:
+    """Run the specs of ``todo`` (retrying as documented) and write each record as it arrives."""
+    with _single_threaded_blas():
+        ex = _executor(config)  # a Ray cluster that cannot be reached: nothing written yet
+        pending: dict[Any, _Attempt] = {}
+        isolation: list[_Attempt] = []  # runs caught in a pool another run broke
+        bar = _bar(total, len(records)) if progress else None
+
+        def launch(a: _Attempt) -> None:
+            pending[ex.submit(a.spec, isolated=a.isolated)] = a
+
+        aborted = True
+        try:
+            claim()
+            for spec in todo:
+                launch(_Attempt(spec))
+            while pending or isolation:
+                if isolation and not any(a.isolated for a in pending.values()):
+                    launch(isolation.pop(0))  # one at a time: a failure there is its own
+                for fut in ex.wait(list(pending)):
+                    a = pending.pop(fut)
+                    spec = a.spec
+                    try:
+                        rec = ex.result(fut)
+                    except Exception as exc:  # a run failed: retry once, then report
+                        if not a.isolated and ex.unattributed(exc):
+                            isolation.append(dataclasses.replace(a, runs=a.runs + 1, isolated=True))
+                            continue
+                        if a.failures < 1:
+                            launch(dataclasses.replace(a, runs=a.runs + 1, failures=1))
+                            continue
+                        rec = _failed_record(spec, exc)
+                    rec["spec"] = spec
+                    rec["attempts"] = a.runs
+                    key = (spec["method"], spec["seed"])
+                    rec = strict_json(rec)
+                    atomic_write_text(paths[key], json.dumps(rec, allow_nan=False) + "\n")
+                    records[key] = rec
+                    if bar is not None:
+                        bar[0].update(bar[1], advance=1)
+            aborted = False
+        finally:
+            ex.shutdown(abort=aborted)
+            if bar is not None:
+                bar[0].stop()
 
 
 def _bar(total: int, done: int) -> tuple[Any, Any]:

@@ -238,7 +238,8 @@ def bench(
     backend: Annotated[str, typer.Option(help="kinematic or mujoco.")] = "kinematic",
     workers: Annotated[int | None, typer.Option(help="Local worker processes (default: all cores).")] = None,
     ray: Annotated[str | None, typer.Option(help="Ray address: auto, local, or ray://host:port.")] = None,
-    out: Annotated[Path, typer.Option(help="Benchmark directory.")] = Path("runs/bench"),
+    out: Annotated[Path, typer.Option(help="Benchmark directory (the same options continue it).")] = Path("runs/bench"),
+    force: Annotated[bool, typer.Option(help="Overwrite a benchmark made with other options in --out.")] = False,
     figures: Annotated[bool, typer.Option(help="Write the figures.")] = True,
 ) -> None:
     """Run the paper's experiments: methods x seeds, statistics and figures."""
@@ -250,9 +251,11 @@ def bench(
             cfg = BenchConfig(task=task, methods=tuple(method or BENCH_METHODS), seeds=seeds,
                               backend=backend, max_updates=max_updates, rollouts=rollouts,
                               kl_bound=kl_bound, workers=workers, ray=ray)
-            res = run_bench(cfg, out, progress=sys.stderr.isatty(), command=cmd, figures=figures)
+            res = run_bench(cfg, out, progress=sys.stderr.isatty(), command=cmd, figures=figures,
+                            force=force)
         except KeyboardInterrupt as exc:
-            typer.secho(f"interrupted; finished runs are kept in {out}/runs/. Run the same command "
+            again = "the same command" + (" without --force" if force else "")
+            typer.secho(f"interrupted; finished runs are kept in {out}/runs/. Run {again} "
                         "again to complete the benchmark.", err=True, fg="yellow")
             raise typer.Exit(128 + (signal.SIGTERM if isinstance(exc, _Terminated) else signal.SIGINT)) from None
         except (DerepsError, OSError) as exc:

@@ -10,7 +10,11 @@ import numpy as np
 from dereps.atomic import atomic_savefig
 from dereps.plots import _plt
 
-__all__ = ["bench_figures", "curves"]
+__all__ = ["bench_figures", "curves", "BENCH_FIGURES"]
+
+#: Every figure :func:`bench_figures` may write (``--force`` deletes only these).
+BENCH_FIGURES = ("fig6_lfd.png", "fig7a_mechanisms.png", "fig7b_sample_reward.png",
+                 "fig7c_updates_box.png", "fig8_baselines.png", "fig9_trajectories.png")
 
 
 def curves(records: list[dict[str, Any]], column: str, max_updates: int) -> np.ndarray:
