@@ -4,6 +4,7 @@ stderr and no traceback (``--debug`` shows it), with nothing written."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tomllib
@@ -125,6 +126,29 @@ def files(tmp_path_factory) -> dict[str, Path]:
     doc = tomllib.loads(src)
     doc["targets"][-1]["time"] = doc["targets"][0]["time"]  # t2 = t1
     out["t2_le_t1"] = _write(d / "t2.toml", to_toml(doc))
+    # hostile inputs: what hangs, exhausts memory or escapes as a traceback
+    os.mkfifo(d / "fifo.npz")
+    os.mkfifo(d / "fifo.toml")
+    out["fifo_demos"], out["fifo_task"] = d / "fifo.npz", d / "fifo.toml"
+    zero = d / "zero_csv"
+    save_demonstrations(demos, zero)
+    (zero / "demo_001.csv").unlink()
+    (zero / "demo_001.csv").symlink_to("/dev/zero")
+    out["zero_csv"] = zero
+    doc = tomllib.loads(src)
+    doc["demonstrator"]["keys"][-1]["hold"] = 1e9
+    out["hold_1e9"] = _write(d / "hold.toml", to_toml(doc))
+    doc = tomllib.loads(src)
+    doc["demonstrator"]["dt"] = 1e-9
+    out["dt_1e-9"] = _write(d / "dt.toml", to_toml(doc))
+    doc = tomllib.loads(src)
+    doc["task"]["n_steps"] = 2**70
+    out["int_beyond_int64"] = _write(d / "bigint.toml", to_toml(doc))
+    doc = tomllib.loads(src)
+    doc["targets"][0]["pos"] = [1e300, 0.0, 0.0]
+    out["huge_pos"] = _write(d / "huge.toml", to_toml(doc))
+    out["deep"] = _write(d / "deep.toml", src.replace("n_steps = 100", "n_steps = " + "[" * 3000
+                                                       + "]" * 3000, 1))
     return out
 
 
@@ -178,6 +202,23 @@ BAD = [
     (["bench", "--task", "assmbly"], "unknown task 'assmbly'"),
     (["bench", "--workers", "0"], "workers must be >= 1"),
     (["render", "FILE:missing_dir"], "missing_dir"),
+    # hostile inputs (each used to hang, run out of memory or print a traceback)
+    (["learn", "--rollouts", "1000000000"], "rollouts (K) must be an integer in [2, 100000], got 1000000000"),
+    (["learn", "--rollouts", "90000"], "rollouts K = 90000 (100 steps, 2 arms, 420 weights) needs about"),
+    (["learn", "--n-basis", "10000"], "n_basis (basis functions per DoF) must be an integer in [2, 1000], got 10000"),
+    (["learn", "--n-basis", "900"], "n_basis = 900 (12600 weights for 2 arms, K = 100) needs about 7.12 GiB of memory; the limit is 4 GiB: lower n_basis"),
+    (["learn", "--n-demos", "100000000"], "n_demos must be an integer in [2, 10000], got 100000000"),
+    (["demos", "--n", "100000000"], "n_demos must be an integer in [2, 10000], got 100000000"),
+    (["bench", "--seeds", "1000000000"], "seeds must be <= 10000, got 1000000000"),
+    (["bench", "--rollouts", "1000000000"], "rollouts (K) must be an integer in [2, 100000]"),
+    (["learn", "--demos", "FILE:fifo_demos"], "fifo.npz: is a FIFO; demonstrations are read from regular files only"),
+    (["learn", "--demos", "FILE:zero_csv"], "demo_001.csv: is a device; demonstrations are read from regular files only"),
+    (["learn", "--task-file", "FILE:fifo_task"], "fifo.toml' is not a regular file"),
+    (["learn", "--task-file", "FILE:hold_1e9"], "hold.toml: demonstrator: 30 demonstrations of 1e+09 s"),
+    (["learn", "--task-file", "FILE:dt_1e-9"], "dt.toml: demonstrator: 30 demonstrations of 4 s (to the end of the last key's hold) sampled every dt = 1e-09 s"),
+    (["learn", "--task-file", "FILE:int_beyond_int64"], "bigint.toml: task.n_steps = 1180591620717411303424 is out of range [10, 10000]"),
+    (["learn", "--task-file", "FILE:huge_pos"], "huge.toml: targets[0].pos has an entry beyond +-1000"),
+    (["learn", "--task-file", "FILE:deep"], "deep.toml: not valid TOML: nested too deeply"),
 ]
 
 

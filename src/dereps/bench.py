@@ -48,6 +48,7 @@ import numpy as np
 from dereps.atomic import atomic_write_text
 from dereps.errors import BackendError, ConfigError, OutputDirError, UnknownNameError
 from dereps.learn import METHODS, LearnConfig, build_skill, config_for_method, learn, shape_metrics
+from dereps.limits import MAX_SEEDS, check_learning
 from dereps.lock import directory_lock
 
 __all__ = ["BENCH_METHODS", "BenchConfig", "run_one", "run_bench", "summarise", "aggregate"]
@@ -114,6 +115,8 @@ class BenchConfig:
             )
         if int(self.seeds) != self.seeds or self.seeds < 1:
             raise ConfigError(f"seeds must be an integer >= 1, got {self.seeds}")
+        if self.seeds > MAX_SEEDS:
+            raise ConfigError(f"seeds must be <= {MAX_SEEDS}, got {self.seeds}")
         if self.workers is not None and self.workers < 1:
             raise ConfigError(f"workers must be >= 1, got {self.workers}")
         # validates backend, K, epsilon, max_updates
@@ -125,6 +128,8 @@ class BenchConfig:
         from dereps.tasks.spec import load_task
 
         task = load_task(self.task)
+        check_learning(rollouts=self.rollouts, n_basis=LearnConfig.n_basis, n_arms=task.n_arms,
+                       n_steps=task.n_steps)
         check_thresholds(task)
         check_timing(task)
         check_reachable(task, task.rig.build())

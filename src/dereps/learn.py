@@ -47,6 +47,7 @@ from dereps.errors import (
     TaskFileError,
     UnknownNameError,
 )
+from dereps.limits import check_counts, check_learning
 from dereps.lock import directory_lock
 from dereps.promp import GaussianBasis, ProMP
 from dereps.search import REPS, BufferConfig, ExpandedSearch, Gaussian, Optimizer, REPSConfig
@@ -217,6 +218,7 @@ class LearnConfig:
             raise ConfigError(f"n_basis (basis functions per DoF) must be an integer >= 2, got {self.n_basis}")
         if self.n_demos is not None and self.n_demos < 2:
             raise ConfigError(f"n_demos must be >= 2, got {self.n_demos}")
+        check_counts(rollouts=self.rollouts, n_basis=self.n_basis, n_demos=self.n_demos)
         self.reps_config()  # validates K, epsilon and the mechanism parameters
 
     def reps_config(self, reward_reference: float = 0.0) -> REPSConfig:
@@ -371,6 +373,8 @@ def build_skill(
     from dereps.sim.backend import make_backend
 
     task = task or load_task(config.task)
+    check_learning(rollouts=config.rollouts, n_basis=config.n_basis, n_arms=task.n_arms,
+                   n_steps=task.n_steps)
     check_thresholds(task)
     rig = task.rig.build()
     check_timing(task)

@@ -127,3 +127,42 @@ def test_carry_must_start_before_the_last_key() -> None:
 def test_reward_supremum_of_each_kind() -> None:
     assert load_task("assembly").reward_supremum == 0.0  # Eq. 34: minus a cost
     assert load_task("grasp").reward_supremum == 1.0  # Eq. 33: exp(-cost)
+
+
+def test_huge_quaternions_are_scaled_before_they_are_normalised() -> None:
+    """[1e300, 1e300, 0, 0] is the unit quaternion [0.707, 0.707, 0, 0] (its norm used to
+    overflow, giving the zero quaternion); a tiny one is refused as zero; no warnings."""
+    import warnings
+
+    import numpy as np
+
+    for quat, want in (([1e300, 1e300, 0.0, 0.0], [2**-0.5, 2**-0.5, 0.0, 0.0]),
+                       ([0.0, 0.0, 0.0, 5e-324], [0.0, 0.0, 0.0, 1.0])):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            data = _mutate(_builtin("assembly"), "demonstrator.keys.0.quat", [quat, quat])
+            if want[3] == 1.0:
+                with pytest.raises(TaskFileError, match=r"keys\[0\].quat: quaternion of zero norm"):
+                    parse_task(data, "assembly.toml")
+                continue
+            got = parse_task(data, "assembly.toml").demonstrator.keys[0].quat
+        np.testing.assert_allclose(got, [want, want], rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize(("path", "value", "match"), [
+    ("task.n_steps", 2**64, "task.n_steps = 18446744073709551616 is out of range [10, 10000]"),
+    ("task.duration", -(2**70), "task.duration = -1180591620717411303424 is out of range"),
+    ("targets.0.pos", [2**1100, 0, 0], "targets[0].pos must be an array of numbers"),
+    ("targets.0.pos", [1e300, 0.0, 0.0], "targets[0].pos has an entry beyond +-1000"),
+    ("demonstrator.keys.1.pos", [[0.4, 0.2, 1e5], [0.4, -0.2, 0.1]], "keys[1].pos has an entry beyond"),
+])
+def test_integers_beyond_int64_and_huge_vectors_name_the_key(path: str, value: object,
+                                                             match: str) -> None:
+    import warnings
+
+    data = _mutate(_builtin("assembly"), path, value)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(TaskFileError, match=match.replace("[", r"\[").replace("]", r"\]")
+                           .replace("+", r"\+")):
+            parse_task(data, "assembly.toml")

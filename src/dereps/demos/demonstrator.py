@@ -65,6 +65,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from dereps.demos.demonstration import Demonstration
 from dereps.errors import ConfigError, InvalidInputError
+from dereps.limits import check_demonstrator
 from dereps.rotations import quat_align, quat_angle, quat_conjugate, quat_exp, quat_multiply, rotate
 
 __all__ = ["KeyPose", "DemonstratorConfig", "demonstrate", "min_jerk"]
@@ -385,6 +386,8 @@ def _sample_plans(
             f"dt = {c.dt} s is too coarse for key poses spanning "
             f"{moves.sum() + holds.sum():g} s"
         )
+    # and fine enough to fit in memory (hold = 1e9 or dt = 1e-9 would not)
+    check_demonstrator(float(moves.sum() + holds.sum()), c.dt, j, c.n_demos, n_arms)
 
     carry = None  # index of the first carried key
     if c.carry_from is not None and n_arms >= 2:

@@ -25,7 +25,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from dereps.errors import TaskFileError, UnknownNameError
+from dereps.errors import ConfigError, TaskFileError, UnknownNameError
+from dereps.limits import check_demonstrator
 
 __all__ = [
     "TaskSpec",
@@ -46,6 +47,21 @@ RIG_LAYOUTS = ("dual_panda", "space")
 
 
 # ----------------------------------------------------------------- helpers
+#: Integers beyond this (TOML allows up to int64) are out of every range of a task file.
+_INT_LIMIT = 2**53
+#: Largest magnitude of a non-quaternion vector entry (positions, m; colours).
+_VECTOR_LIMIT = 1e3
+
+
+def _short(v: Any) -> str:
+    """``repr(v)``, at most 60 characters (a value may be a 3000-deep array)."""
+    try:
+        text = repr(v)
+    except RecursionError:
+        text = f"<deeply nested {type(v).__name__}>"
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 class _Reader:
     """Strict reader of one TOML table: tracks which keys were consumed."""
 
@@ -74,8 +90,11 @@ class _Reader:
             return v
         if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and not isinstance(v, int)):
             raise TaskFileError(
-                f"{self._key(k)} must be {'an integer' if integer else 'a number'}, got {v!r}"
+                f"{self._key(k)} must be {'an integer' if integer else 'a number'}, got {_short(v)}"
             )
+        if isinstance(v, int) and abs(v) > _INT_LIMIT:  # beyond int64/float: out of any range
+            lo_s = "(" if lo_open else "["
+            raise TaskFileError(f"{self._key(k)} = {_short(v)} is out of range {lo_s}{lo}, {hi}]")
         if not np.isfinite(v) or v < lo or v > hi or (lo_open and v == lo):
             lo_s = "(" if lo_open else "["
             raise TaskFileError(f"{self._key(k)} = {v} is out of range {lo_s}{lo}, {hi}]")
@@ -104,18 +123,24 @@ class _Reader:
             return v
         try:
             a = np.array(v, dtype=float)
-        except (TypeError, ValueError):
-            raise TaskFileError(f"{self._key(k)} must be an array of numbers, got {v!r}") from None
+        except (TypeError, ValueError, OverflowError):  # OverflowError: an integer beyond float
+            raise TaskFileError(f"{self._key(k)} must be an array of numbers, got {_short(v)}") from None
         want = shape if shape is not None else ((n,) if n is not None else None)
         if want is not None and (a.ndim != len(want) or any(w not in (-1, s) for w, s in zip(want, a.shape, strict=False))):
             raise TaskFileError(f"{self._key(k)} must have shape {want}, got {a.shape}")
         if not np.all(np.isfinite(a)):
             raise TaskFileError(f"{self._key(k)} contains non-finite values")
+        if not unit and np.any(np.abs(a) > _VECTOR_LIMIT):  # huge numbers overflow later
+            raise TaskFileError(f"{self._key(k)} has an entry beyond +-{_VECTOR_LIMIT:g} "
+                                f"(m; a task is a few metres across): {_short(v)}")
         if unit:
-            nrm = np.linalg.norm(a, axis=-1, keepdims=True)
-            if np.any(nrm < 1e-6):
+            # scaled first: the norm of [1e300, 1e300, 0, 0] overflows to inf
+            scale = np.max(np.abs(a), axis=-1, keepdims=True)
+            b = a / np.where(scale > 0, scale, 1.0)  # largest entry +-1
+            nrm = np.linalg.norm(b, axis=-1, keepdims=True)
+            if np.any((scale == 0) | (nrm < 1e-6 / np.maximum(scale, 1e-300))):
                 raise TaskFileError(f"{self._key(k)}: quaternion of zero norm")
-            a = a / nrm
+            a = b / nrm
         return a
 
     def table(self, k: str, default: Any = ...) -> _Reader:
@@ -556,6 +581,11 @@ def parse_task(data: Mapping[str, Any], source: str = "<task>") -> TaskSpec:
             carry_pos_noise=d.number("carry_pos_noise", default=0.001, lo=0.0, hi=0.5),
             carry_rot_noise=d.number("carry_rot_noise", default=0.002, lo=0.0, hi=1.0),
         )
+        try:  # the synthetic demonstrations must fit in memory
+            check_demonstrator(keys[-1].time + keys[-1].hold - keys[0].time, dem.dt,
+                               dem.timing_jitter, dem.n_demos, A)
+        except ConfigError as exc:
+            raise TaskFileError(f"demonstrator: {exc}") from None
         if dem.carry_from is not None and not any(k.time >= dem.carry_from for k in keys[:-1]):
             raise TaskFileError(
                 f"demonstrator.carry_from = {dem.carry_from:g} s: must be at or before a key time "
@@ -575,12 +605,20 @@ def builtin_tasks() -> tuple[str, ...]:
     return tuple(sorted(p.name[:-5] for p in files.iterdir() if p.name.endswith(".toml")))
 
 
+#: Largest task file read (the built-in ones are a few kB).
+_MAX_TASK_BYTES = 1 << 20
+
+
 def _task_bytes(name_or_path: str | Path) -> tuple[bytes, str]:
     """Bytes and display name of a built-in task or a task file."""
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.exists():
-        if not p.is_file():
+        if not p.exists():
             raise TaskFileError(f"task file {str(p)!r} does not exist")
+        if not p.is_file():  # a FIFO would block forever, a device never end
+            raise TaskFileError(f"task file {str(p)!r} is not a regular file")
+        if p.stat().st_size > _MAX_TASK_BYTES:
+            raise TaskFileError(f"task file {str(p)!r} is larger than {_MAX_TASK_BYTES} bytes")
         return p.read_bytes(), p.name
     name = str(name_or_path)
     if name not in builtin_tasks():
@@ -610,4 +648,9 @@ def load_task(name_or_path: str | Path) -> TaskSpec:
         data = tomllib.loads(text.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise TaskFileError(f"{source}: not valid TOML: {exc}") from None
-    return parse_task(data, source)
+    except RecursionError:
+        raise TaskFileError(f"{source}: not valid TOML: nested too deeply") from None
+    try:
+        return parse_task(data, source)
+    except RecursionError:  # a 3000-deep array where a number or vector belongs
+        raise TaskFileError(f"{source}: a value is nested too deeply") from None
