@@ -147,6 +147,11 @@ def files(tmp_path_factory) -> dict[str, Path]:
     doc = tomllib.loads(src)
     doc["targets"][0]["pos"] = [1e300, 0.0, 0.0]
     out["huge_pos"] = _write(d / "huge.toml", to_toml(doc))
+    far = p0.copy()
+    far[3, 0, 0] = 1e300
+    out["huge_demo_pos"] = npz("huge_demo_pos", poses_0=far)
+    out["two_steps"] = npz("two_steps", **{f"{k}_{i}": base[f"{k}_{i}"][:2]
+                                           for k in ("time", "poses") for i in range(3)})
     out["deep"] = _write(d / "deep.toml", src.replace("n_steps = 100", "n_steps = " + "[" * 3000
                                                        + "]" * 3000, 1))
     return out
@@ -219,6 +224,8 @@ BAD = [
     (["learn", "--task-file", "FILE:int_beyond_int64"], "bigint.toml: task.n_steps = 1180591620717411303424 is out of range [10, 10000]"),
     (["learn", "--task-file", "FILE:huge_pos"], "huge.toml: targets[0].pos has an entry beyond +-1000"),
     (["learn", "--task-file", "FILE:deep"], "deep.toml: not valid TOML: nested too deeply"),
+    (["learn", "--demos", "FILE:huge_demo_pos"], "huge_demo_pos.npz: demo 0: position beyond +-1000 m at step 3"),
+    (["learn", "--demos", "FILE:two_steps"], "two_steps.npz: demonstration(s) 0 (2), 1 (2), 2 (2) have fewer than 10 samples"),
 ]
 
 

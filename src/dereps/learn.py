@@ -77,6 +77,10 @@ class RewardEvaluationError(BackendError):
     """
 
 
+#: Fewest samples of a demonstration the ProMP is fitted to (two samples give a
+#: degenerate fit whose quaternions vanish; a motion's shape needs more).
+MIN_DEMO_STEPS = 10
+
 #: Files of a run directory (``figures/`` holds the figures).
 OUTPUT_FILES = ("summary.json", "history.csv", "policy.npz", "trajectory.npz", "demos.npz",
                 "checkpoint.npz", "checkpoint.prev.npz")
@@ -188,6 +192,14 @@ class LearnConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
                 raise ConfigError(f"{name} must be a number, got {v!r}")
+        for name in ("revisit", "expand", "buffer", "lfd", "stop_at_threshold"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, bool(getattr(self, name)))
+        for name in ("backend", "optimizer", "revisit_mode", "demos"):
+            v = getattr(self, name)
+            if not isinstance(v, str) and not (name == "demos" and v is None):
+                raise ConfigError(f"{name} must be a string, got {v!r}")
         if not isinstance(self.task, str) or not self.task:
             raise ConfigError(f"task must be a task name or a TOML path, got {self.task!r}")
         if self.seed < 0:
@@ -272,6 +284,8 @@ class LearnConfig:
         Keys that are not fields (written by another version) are ignored;
         the values are validated as in the constructor.
         """
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"a run's config must be a table of options, got {type(data).__name__}")
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in names})
 
@@ -383,12 +397,21 @@ def build_skill(
     backend = make_backend(config.backend, rig, task.scene, **options)
     root = np.random.default_rng(config.seed)
     demo_rng = np.random.default_rng(root.integers(2**63))
+    source = f"{config.demos}: " if demos is None and config.demos else ""
     if demos is None:
         demos = load_demonstrations(config.demos) if config.demos else synthesize_demos(
             task, demo_rng, config.n_demos)
     demos = tuple(demos)
     if len(demos) < 2:
         raise DemonstrationError(f"at least 2 demonstrations are needed, got {len(demos)}")
+    short = [i for i, d in enumerate(demos) if d.n_steps < MIN_DEMO_STEPS]
+    if short:
+        shown = ", ".join(f"{i} ({demos[i].n_steps})" for i in short[:10])
+        more = "" if len(short) <= 10 else f" (+{len(short) - 10} more)"
+        raise DemonstrationError(
+            f"{source}demonstration(s) {shown}{more} have fewer than {MIN_DEMO_STEPS} samples (in "
+            "parentheses); a ProMP fit needs samples spread over the motion: record them finer"
+        )
     if demos[0].n_arms != rig.n_arms:
         raise DemonstrationError(
             f"demonstrations have {demos[0].n_arms} arms, task {task.name!r} has {rig.n_arms}"

@@ -38,7 +38,15 @@ def render_run(run_dir: str | Path, out: str | Path | None = None, *, fps: int =
             mean = np.array(z["mean"])
     except (OSError, ValueError, KeyError) as exc:
         raise CheckpointError(f"{run} is not a finished run directory ({exc})") from None
-    cfg = LearnConfig.from_json(summary.get("config", {}))
+    if not isinstance(summary, dict) or not isinstance(summary.get("config"), dict):
+        got = type(summary.get("config") if isinstance(summary, dict) else summary).__name__
+        raise CheckpointError(f"{run}/summary.json was not written by dereps learn (its "
+                              f"{'config' if isinstance(summary, dict) else 'content'} is a "
+                              f"JSON {got}, not an object)")
+    missing = [k for k in ("task", "backend", "n_basis") if k not in summary["config"]]
+    if missing:  # the defaults would silently render another run
+        raise CheckpointError(f"{run}/summary.json: its config lacks {', '.join(missing)}")
+    cfg = LearnConfig.from_json(summary["config"])
     cfg = dataclasses.replace(cfg, backend="mujoco")
     demos = load_demonstrations(run / "demos.npz")
     skill, _, _, _ = build_skill(cfg, demos)

@@ -70,6 +70,19 @@ CASES = [
 ]
 
 
+@pytest.mark.parametrize(("path", "value"), [("task.name", "\x1b]0;pwned\x07\x1b[2J"),
+                                             ("task.description", "a\u202eb")])
+def test_strings_with_terminal_control_characters_are_refused(path: str, value: str) -> None:
+    """A task name is printed (progress bar, summary line): escape codes would reach the
+    terminal.  The message shows them escaped."""
+    data = _mutate(_builtin("assembly"), path, value)
+    with pytest.raises(TaskFileError) as info:
+        parse_task(data, "assembly.toml")
+    assert str(info.value) == (f"assembly.toml: {path} = {value!r} holds control characters "
+                               "(they would be sent to the terminal)")
+    assert all(c.isprintable() for c in str(info.value))
+
+
 @pytest.mark.parametrize(("path", "value", "match"), CASES)
 def test_bad_values_name_the_key(path: str, value: object, match: str) -> None:
     data = _mutate(_builtin("assembly"), path, value)
@@ -166,3 +179,11 @@ def test_integers_beyond_int64_and_huge_vectors_name_the_key(path: str, value: o
         with pytest.raises(TaskFileError, match=match.replace("[", r"\[").replace("]", r"\]")
                            .replace("+", r"\+")):
             parse_task(data, "assembly.toml")
+
+
+def test_two_grasps_by_one_arm_at_the_same_instant_are_refused() -> None:
+    data = _builtin("assembly")
+    data["grasps"].append(dict(data["grasps"][0]))
+    with pytest.raises(TaskFileError, match=r"grasps\[2\]: arm 0 already grasps '\w+' at t = 1.5 s "
+                       r"\(grasps\[0\]\); an arm grasps one object at a time"):
+        parse_task(data, "assembly.toml")

@@ -68,6 +68,11 @@ class Demonstration:
         if bad.any():
             step = int(np.argwhere(bad)[0][0])
             raise DemonstrationError(f"poses contain NaN or inf (first at step {step})")
+        far = np.abs(p[..., :3]) > MAX_POSITION_M
+        if far.any():  # huge finite positions overflow the ProMP fit
+            step = int(np.argwhere(far)[0][0])
+            raise DemonstrationError(f"position beyond +-{MAX_POSITION_M:g} m at step {step} "
+                                     "(a robot cell is a few metres across; wrong units?)")
         dt = np.diff(t)
         if np.any(dt <= 0):
             step = int(np.argmax(dt <= 0)) + 1
@@ -105,6 +110,10 @@ class Demonstration:
     @property
     def duration(self) -> float:
         return float(self.time[-1] - self.time[0])
+
+
+#: Largest magnitude of a demonstrated position coordinate, m.
+MAX_POSITION_M = 1e3
 
 
 def validate_demonstrations(

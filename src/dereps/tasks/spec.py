@@ -16,6 +16,7 @@ Units: metres, seconds, radians, kilograms; quaternions (w, x, y, z).
 from __future__ import annotations
 
 import tomllib
+import unicodedata
 from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
@@ -105,7 +106,10 @@ class _Reader:
         if v is default and default is not ...:
             return v
         if not isinstance(v, str):
-            raise TaskFileError(f"{self._key(k)} must be a string, got {v!r}")
+            raise TaskFileError(f"{self._key(k)} must be a string, got {_short(v)}")
+        if any(unicodedata.category(c) in ("Cc", "Cf") for c in v):  # escapes, bidi overrides
+            raise TaskFileError(f"{self._key(k)} = {_short(v)} holds control characters "
+                                "(they would be sent to the terminal)")
         if choices is not None and v not in choices:
             raise TaskFileError(f"{self._key(k)} = {v!r}; valid values are: {', '.join(choices)}")
         return v
@@ -395,6 +399,14 @@ def _parse_objects(r: _Reader) -> tuple[Any, Any]:
             )
         )
         g.done()
+    seen: dict[tuple[int, float], int] = {}
+    for i, gr in enumerate(grasps):
+        j = seen.setdefault((gr.arm, gr.time), i)
+        if j != i:
+            raise TaskFileError(
+                f"grasps[{i}]: arm {gr.arm} already grasps {grasps[j].obj!r} at t = {gr.time:g} s "
+                f"(grasps[{j}]); an arm grasps one object at a time"
+            )
     return objects, grasps
 
 
