@@ -508,6 +508,41 @@ def test_sigterm_stops_the_workers_and_keeps_finished_runs(tmp_path: Path) -> No
     assert not any(_alive(w) for w in workers)
 
 
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_a_sigkilled_benchmark_leaves_no_process_behind(tmp_path: Path) -> None:
+    """SIGKILL (or the OOM killer) runs no cleanup in the benchmark: its workers and the
+    resource tracker must end by themselves (they used to run on forever)."""
+    import signal
+    import time
+
+    args = ["bench", "--task", "grasp", "--backend", "kinematic", "--method", "reps", "--seeds", "2",
+            "--max-updates", "300", "--workers", "2", "--no-figures", "--out", str(tmp_path / "b")]
+    p = subprocess.Popen([sys.executable, "-m", "dereps.cli", *args], env=_env(),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        workers: set[int] = set()
+        while time.monotonic() < deadline and p.poll() is None and len(workers) < 2:
+            workers = {c for c in _children(p.pid) if "spawn_main" in
+                       Path(f"/proc/{c}/cmdline").read_text(errors="replace")}
+            time.sleep(0.05)
+        assert len(workers) == 2, "the workers did not appear"
+        tracker = {c for c in _children(p.pid) if "resource_tracker" in
+                   Path(f"/proc/{c}/cmdline").read_text(errors="replace")}
+        time.sleep(1.0)  # the workers are running
+        p.kill()
+        p.wait()
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    left = workers | tracker
+    deadline = time.monotonic() + 15
+    while any(_alive(w) for w in left) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not [w for w in left if _alive(w)], "processes of the killed benchmark run on"
+
+
 # ------------------------------------------------------- data the user owns
 def test_a_benchmark_made_with_other_options_is_refused_and_force_overwrites_it(
         bench_dir: Path, tmp_path: Path) -> None:

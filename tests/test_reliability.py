@@ -151,3 +151,42 @@ def test_sigterm_is_handled_like_ctrl_c(tmp_path: Path) -> None:
     r = signal_at_update(out, 2, signal.SIGTERM)
     assert r.returncode == 143, r.stderr
     assert "Traceback" not in r.stderr and "Resume with:" in r.stderr
+
+
+@pytest.mark.parametrize(("first", "second"), [(signal.SIGINT, signal.SIGINT),
+                                               (signal.SIGINT, signal.SIGTERM),
+                                               (signal.SIGTERM, signal.SIGINT)])
+def test_a_second_signal_right_after_the_first_is_ignored(tmp_path: Path, first: int,
+                                                          second: int) -> None:
+    """An impatient double Ctrl-C (or a SIGTERM after it): the exit code of the first
+    signal, the resume message, no traceback (the second used to interrupt the handler
+    or kill the process by the signal)."""
+    import time
+
+    out = tmp_path / "run"
+    update = 2
+    p = dereps(*ARGS, "--out", str(out))
+    try:
+        while history_rows(out) < update + 1:
+            if p.poll() is not None:
+                pytest.fail(f"the run ended before update {update}: {p.stderr.read()}")
+            time.sleep(0.005)
+        p.send_signal(first)
+        for _ in range(20):  # a second signal at some moment of the handling
+            time.sleep(0.002)
+            if p.poll() is not None:
+                break
+            p.send_signal(second)
+        o, e = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    # blocked while a checkpoint is written, both may be pending: the kernel then delivers
+    # the lower number (SIGINT) first, and that one counts
+    assert p.returncode in (128 + first, 128 + min(first, second)), e
+    assert "Traceback" not in e and "Error" not in e, e
+    lines = e.strip().splitlines()
+    assert lines[0].startswith("interrupted; the checkpoint of update ") and lines[-1].endswith("--resume"), e
+    r = run(*shlex.split(lines[-1])[1:])
+    assert r.returncode == 0, r.stderr

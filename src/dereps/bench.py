@@ -317,6 +317,35 @@ def _single_threaded_blas() -> Iterator[None]:
                 os.environ[k] = v
 
 
+_PR_SET_PDEATHSIG = 1
+
+
+def _exit_with_parent(parent: int) -> None:
+    """Worker initialiser: end this process when the benchmark process ``parent`` dies.
+
+    A benchmark killed by SIGKILL (or the OOM killer) runs no cleanup; its
+    workers (and through them multiprocessing's resource tracker) would run
+    on forever.  Linux delivers SIGKILL to the worker when its parent dies
+    (``prctl(PR_SET_PDEATHSIG)``); elsewhere, and as a second line, a daemon
+    thread checks the parent once a second.
+    """
+    import ctypes
+    import threading
+
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent:  # it died before the line above
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            _time.sleep(1.0)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="dereps-exit-with-parent", daemon=True).start()
+
+
 class _LocalExecutor:
     """Spawn process pools that are restarted when a worker dies.
 
@@ -340,7 +369,8 @@ class _LocalExecutor:
         self.pools: dict[bool, Any] = {}
 
     def _new(self, n: int) -> Any:
-        return self.cf.ProcessPoolExecutor(max_workers=n, mp_context=self.mp.get_context("spawn"))
+        return self.cf.ProcessPoolExecutor(max_workers=n, mp_context=self.mp.get_context("spawn"),
+                                           initializer=_exit_with_parent, initargs=(os.getpid(),))
 
     def submit(self, spec: dict[str, Any], isolated: bool = False) -> Any:
         pool = self.pools.get(isolated)

@@ -61,22 +61,55 @@ class _Terminated(KeyboardInterrupt):
     """SIGTERM, handled like Ctrl-C."""
 
 
-def _on_sigterm(signum: int, frame: Any) -> None:
-    raise _Terminated()
+_interrupted: list[int] = []  # the signal that interrupted this process, once it came
+
+
+def _hold_signals() -> None:
+    """Block SIGINT/SIGTERM for the rest of the process.
+
+    Blocked, a later signal stays pending and is never delivered, not even
+    while the interpreter shuts down (which resets Python handlers to the
+    default action, the process would die by the signal and lose its exit
+    code).  Ignoring them instead (SIG_IGN) races with a signal already
+    caught ("OSError: Signal 15 ignored due to race condition").
+    """
+    with contextlib.suppress(AttributeError, ValueError):  # not POSIX, not the main thread
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+
+
+def _on_signal(signum: int, frame: Any) -> None:
+    """The first SIGINT/SIGTERM interrupts; every later one is held back.
+
+    A second Ctrl-C a few ms after the first (or a SIGTERM after it) would
+    otherwise interrupt the handler that prints the resume message, or kill
+    the process by the signal, losing the message and the exit code.
+    """
+    _hold_signals()
+    if _interrupted:
+        return
+    _interrupted.append(signum)
+    raise _Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
 
 
 @contextlib.contextmanager
 def _sigterm_as_interrupt() -> Iterator[None]:
-    """Within the block SIGTERM raises :class:`_Terminated` (a KeyboardInterrupt)."""
+    """Within the block SIGINT raises KeyboardInterrupt and SIGTERM :class:`_Terminated`.
+
+    After the first of them both are held back until the process exits.
+    """
     try:
-        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+        # a signal ignored by whoever started us (nohup, a background job) stays ignored
+        previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)
+                    if signal.getsignal(sig) is not signal.SIG_IGN}
     except ValueError:  # pragma: no cover - not the main thread
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        if not _interrupted:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
 
 
 def _resume_command() -> str:
@@ -154,6 +187,7 @@ def learn(
             )
             res = run(cfg, out, resume=resume, force=force, progress=sys.stderr.isatty(), figures=figures)
         except KeyboardInterrupt as exc:
+            _hold_signals()  # again: unwinding may have restored the signal mask
             code = 128 + (signal.SIGTERM if isinstance(exc, _Terminated) else signal.SIGINT)
             done = _checkpointed_update(out)
             if done is None:
@@ -254,6 +288,7 @@ def bench(
             res = run_bench(cfg, out, progress=sys.stderr.isatty(), command=cmd, figures=figures,
                             force=force)
         except KeyboardInterrupt as exc:
+            _hold_signals()  # again: unwinding may have restored the signal mask
             again = "the same command" + (" without --force" if force else "")
             typer.secho(f"interrupted; finished runs are kept in {out}/runs/. Run {again} "
                         "again to complete the benchmark.", err=True, fg="yellow")
