@@ -512,7 +512,6 @@ def test_sigterm_stops_the_workers_and_keeps_finished_runs(tmp_path: Path) -> No
 def test_a_sigkilled_benchmark_leaves_no_process_behind(tmp_path: Path) -> None:
     """SIGKILL (or the OOM killer) runs no cleanup in the benchmark: its workers and the
     resource tracker must end by themselves (they used to run on forever)."""
-    import signal
     import time
 
     args = ["bench", "--task", "grasp", "--backend", "kinematic", "--method", "reps", "--seeds", "2",

@@ -60,8 +60,12 @@ def history_rows(out: Path) -> int:
         return 0
 
 
-def signal_at_update(out: Path, update: int, sig: int, *extra: str) -> subprocess.CompletedProcess:
-    """Start the run, send ``sig`` once update ``update`` is on disk, wait for the exit."""
+def signal_at_update(out: Path, update: int, sig: int, *extra: str,
+                     again: int | None = None) -> subprocess.CompletedProcess:
+    """Start the run, send ``sig`` once update ``update`` is on disk, wait for the exit.
+
+    ``again``: a second signal, sent every 2 ms for 40 ms after the first.
+    """
     p = dereps(*ARGS, "--out", str(out), *extra)
     try:
         while history_rows(out) < update + 1:  # rows: update 0 .. update
@@ -72,6 +76,12 @@ def signal_at_update(out: Path, update: int, sig: int, *extra: str) -> subproces
             except subprocess.TimeoutExpired:
                 pass
         p.send_signal(sig)
+        for _ in range(20 if again is not None else 0):
+            try:
+                p.wait(timeout=0.002)
+                break
+            except subprocess.TimeoutExpired:
+                p.send_signal(again)
         o, e = p.communicate(timeout=120)
     finally:
         if p.poll() is None:
@@ -161,30 +171,11 @@ def test_a_second_signal_right_after_the_first_is_ignored(tmp_path: Path, first:
     """An impatient double Ctrl-C (or a SIGTERM after it): the exit code of the first
     signal, the resume message, no traceback (the second used to interrupt the handler
     or kill the process by the signal)."""
-    import time
-
-    out = tmp_path / "run"
-    update = 2
-    p = dereps(*ARGS, "--out", str(out))
-    try:
-        while history_rows(out) < update + 1:
-            if p.poll() is not None:
-                pytest.fail(f"the run ended before update {update}: {p.stderr.read()}")
-            time.sleep(0.005)
-        p.send_signal(first)
-        for _ in range(20):  # a second signal at some moment of the handling
-            time.sleep(0.002)
-            if p.poll() is not None:
-                break
-            p.send_signal(second)
-        o, e = p.communicate(timeout=120)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
+    r = signal_at_update(tmp_path / "run", 2, first, again=second)
+    e = r.stderr
     # blocked while a checkpoint is written, both may be pending: the kernel then delivers
     # the lower number (SIGINT) first, and that one counts
-    assert p.returncode in (128 + first, 128 + min(first, second)), e
+    assert r.returncode in (128 + first, 128 + min(first, second)), e
     assert "Traceback" not in e and "Error" not in e, e
     lines = e.strip().splitlines()
     assert lines[0].startswith("interrupted; the checkpoint of update ") and lines[-1].endswith("--resume"), e
