@@ -679,12 +679,16 @@ def learn(
         (``policy.npz``, ``history.csv`` and ``trajectory.npz`` byte for
         byte).  Only ``max_updates`` (and ``threads``) may differ from the
         checkpoint's config: a finished run resumed with a larger budget
-        continues to it, the same as a run started with that budget.  A
-        corrupted ``checkpoint.npz`` is reported and the previous one
-        (``checkpoint.prev.npz``) used, with a warning on stderr.
+        continues to it, the same as a run started with that budget (its
+        ``summary.json`` is removed until the new end).  The task file and
+        the demonstrations are compared by content (SHA-256), not by path:
+        an edited task file is refused.  A corrupted ``checkpoint.npz`` is
+        reported and the previous one (``checkpoint.prev.npz``) used, with a
+        warning on stderr; every metadata field is type- and range-checked.
     force : bool
-        Overwrite a previous run in ``out_dir`` (only dereps' own files are
-        deleted, and only once the new run has been validated).
+        Overwrite a previous run in ``out_dir`` (only the files dereps writes
+        are deleted, figures included, and only once the new run has been
+        validated; a ``figures`` link is refused).
     progress : bool or callable
         True shows a rich progress bar; a callable gets ``(update, row)``.
     demos : sequence of Demonstration, optional

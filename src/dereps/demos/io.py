@@ -22,9 +22,12 @@ Three formats, all lossless for float64 data (see ``docs/demonstrations.md``):
 
 Every loader validates what it reads and raises :class:`DemonstrationError`
 (one line naming the file, demonstration and key or column) on any malformed
-input; no other exception escapes.  Every writer is atomic: it writes to a
-temporary file or directory next to the target, fsyncs it and renames it into
-place, so a crash never leaves a half-written set behind.
+input; no other exception escapes.  Only regular files of at most
+:data:`MAX_FILE_BYTES` are read (a FIFO would block, ``/dev/zero`` never end).
+Every writer goes through :mod:`dereps.atomic`: a file is built in memory
+(HDF5 too) and written atomically, and a CSV set is built in a temporary
+directory swapped into place in one step, so a crash or a full disk never
+leaves a half-written set behind.
 """
 
 from __future__ import annotations
