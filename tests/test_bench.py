@@ -622,3 +622,19 @@ def test_a_run_record_that_parses_but_lacks_a_key_is_run_again(
     assert f"warning: run file {damaged} is damaged (it lacks 'metrics'); running it again" in r.stderr
     assert f"warning: run file {other} is damaged ('history' is str); running it again" in r.stderr
     assert comparable(json.loads((out / "results.json").read_text())) == comparable(undisturbed)
+
+
+def test_temporaries_of_a_killed_benchmark_are_removed_and_the_user_s_kept(
+        bench_dir: Path, undisturbed, tmp_path: Path) -> None:
+    import shutil
+
+    out = tmp_path / "b"
+    shutil.copytree(bench_dir, out)
+    stale = [out / ".results.json.k3j_x9a1.tmp", out / ".fig8_baselines.png.ab12cd34.tmp",
+             out / "runs" / "reps" / ".seed001.json.zz99yy88.tmp"]
+    kept = [out / ".notes.txt.ab12cd34.tmp", out / "runs" / "reps" / ".mine"]
+    for f in stale + kept:
+        f.write_text("x")
+    res = run_bench(tiny(), out, figures=False)
+    assert comparable(res) == comparable({**undisturbed, "command": ""})
+    assert not [f for f in stale if f.exists()] and all(f.exists() for f in kept)

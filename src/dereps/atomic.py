@@ -26,7 +26,7 @@ import secrets
 import shutil
 import tempfile
 import zipfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +42,8 @@ __all__ = [
     "npz_bytes",
     "replace_dir",
     "is_temporary",
+    "temporary_target",
+    "remove_temporaries",
     "fsync_dir",
     "temporary_dir",
 ]
@@ -57,12 +59,32 @@ def _file_mode() -> int:
 _MODE = _file_mode()
 
 #: Names of the temporaries this module creates (``.NAME.RANDOM.tmp`` / ``.tmpdir`` / ``.old``).
-_TEMP_NAME = re.compile(r"\..+\.[A-Za-z0-9_]+\.(tmp|tmpdir|old|link)(\.[A-Za-z0-9]{1,8})?")
+_TEMP_NAME = re.compile(r"\.(.+)\.[A-Za-z0-9_]+\.(tmp|tmpdir|old|link)(\.[A-Za-z0-9]{1,8})?")
+
+
+def temporary_target(name: str) -> str | None:
+    """The file a temporary named ``name`` was to replace, or None if it is no temporary.
+
+    A process killed while writing leaves its temporary; the next run
+    removes those of the files it owns.
+    """
+    m = _TEMP_NAME.fullmatch(name)
+    return m.group(1) if m else None
+
+
+def remove_temporaries(directory: Path, owns: Callable[[str], bool]) -> None:
+    """Delete the temporaries in ``directory`` of the files ``owns`` names (links not followed)."""
+    if not directory.is_dir() or directory.is_symlink():
+        return
+    for f in directory.iterdir():
+        target = temporary_target(f.name)
+        if target is not None and owns(target):
+            f.unlink(missing_ok=True)
 
 
 def is_temporary(name: str) -> bool:
     """Whether ``name`` is a temporary left by a writer of this module that was killed."""
-    return _TEMP_NAME.fullmatch(name) is not None
+    return temporary_target(name) is not None
 
 
 def fsync_dir(path: Path) -> None:

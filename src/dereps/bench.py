@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from dereps.atomic import atomic_write_text
+from dereps.atomic import atomic_write_text, remove_temporaries
 from dereps.errors import BackendError, ConfigError, OutputDirError, UnknownNameError
 from dereps.learn import METHODS, LearnConfig, build_skill, config_for_method, learn, shape_metrics
 from dereps.limits import MAX_SEEDS, check_learning
@@ -589,6 +589,17 @@ def _check_bench_dir(out: Path, config: BenchConfig, specs: list[dict[str, Any]]
         )
 
 
+def _remove_stale_temporaries(out: Path) -> None:
+    """Temporaries of dereps' own files left by a benchmark killed in an atomic write."""
+    from dereps.plots_bench import BENCH_FIGURES
+
+    remove_temporaries(out, {*RESULT_FILES, *BENCH_FIGURES}.__contains__)
+    root = out / "runs"
+    if root.is_dir() and not root.is_symlink():
+        for d in root.iterdir():
+            remove_temporaries(d, lambda name: _RUN_FILE.fullmatch(name) is not None)
+
+
 def _clear_bench(out: Path) -> None:
     """Delete a previous benchmark's files in ``out``: only the names dereps writes."""
     from dereps.plots_bench import BENCH_FIGURES
@@ -649,6 +660,7 @@ def run_bench(config: BenchConfig, out: str | Path, *, progress: bool = False,
             _check_bench_dir(out, config, specs, force)  # another may have written meanwhile
             if force:
                 _clear_bench(out)
+            _remove_stale_temporaries(out)
 
         if todo:
             _run_todo(config, todo, paths, records, len(specs), progress, claim)

@@ -34,7 +34,13 @@ from typing import Any
 
 import numpy as np
 
-from dereps.atomic import atomic_write_bytes, atomic_write_text, fsync_dir, is_temporary, npz_bytes
+from dereps.atomic import (
+    atomic_write_bytes,
+    atomic_write_text,
+    fsync_dir,
+    npz_bytes,
+    remove_temporaries,
+)
 from dereps.checkpoint import load_checkpoint, previous_path, save_checkpoint
 from dereps.demos.demonstration import Demonstration
 from dereps.errors import (
@@ -538,19 +544,19 @@ def _clear_run(out: Path) -> None:
     figdir = out / "figures"
     if figdir.is_dir() and not figdir.is_symlink():
         for f in figdir.iterdir():
-            own = f.name if not is_temporary(f.name) else f.name[1:].rsplit(".", 2)[0]
-            if is_figure_name(own):  # a figure, or a temporary of one
+            if is_figure_name(f.name):
                 f.unlink(missing_ok=True)
+        _remove_stale_temporaries(out)
         with contextlib.suppress(OSError):
             figdir.rmdir()  # only if empty: never delete a user's files
 
 
 def _remove_stale_temporaries(out: Path) -> None:
-    """Temporary files left by a process killed in the middle of an atomic write."""
-    for name in OUTPUT_FILES:
-        for f in out.glob(f".{name}.*"):
-            if is_temporary(f.name):
-                f.unlink(missing_ok=True)
+    """Temporaries of dereps' own files left by a process killed in an atomic write."""
+    from dereps.plots import is_figure_name
+
+    remove_temporaries(out, OUTPUT_FILES.__contains__)
+    remove_temporaries(out / "figures", is_figure_name)
 
 
 @contextlib.contextmanager
