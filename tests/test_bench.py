@@ -606,6 +606,15 @@ def test_a_second_benchmark_in_the_same_directory_is_refused(tmp_path: Path) -> 
     with pytest.raises(OutputDirError, match=r"\.lock is a symbolic link"):
         run_bench(tiny(methods=("reps",), seeds=1), out, figures=False)
     assert not (tmp_path / "elsewhere").exists()
+    (out / ".lock").unlink()
+    elsewhere = tmp_path / "records"
+    elsewhere.mkdir()
+    (out / "runs").symlink_to(elsewhere)  # run records must not be written out of `out`
+    for force in (False, True):
+        with pytest.raises(OutputDirError, match=r"runs is a symbolic link; dereps writes the run "
+                           "records there"):
+            run_bench(tiny(methods=("reps",), seeds=1), out, figures=False, force=force)
+    assert list(elsewhere.iterdir()) == []
 
 
 def test_a_run_record_that_parses_but_lacks_a_key_is_run_again(

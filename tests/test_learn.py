@@ -556,8 +556,11 @@ def test_force_deletes_only_dereps_figures_and_never_follows_a_figures_link(tmp_
     assert "reward.png" in ours
     (figdir / "my_plot.png").write_bytes(b"mine")
     (figdir / ".reward.png.abc123.tmp").write_bytes(b"a killed write")
+    (figdir / "metrics.png").unlink()
+    (figdir / "metrics.png").mkdir()  # a directory of the user's under a figure's name
     learn(cfg(max_updates=2, seed=4), out, force=True, figures=False)
-    assert sorted(p.name for p in figdir.iterdir()) == ["my_plot.png"]
+    assert sorted(p.name for p in figdir.iterdir()) == ["metrics.png", "my_plot.png"]
+    (figdir / "metrics.png").rmdir()
     assert (figdir / "my_plot.png").read_bytes() == b"mine"
     # a `figures` link out of the run directory: refused, its target untouched
     elsewhere = tmp_path / "elsewhere"

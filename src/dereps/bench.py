@@ -555,7 +555,7 @@ def _run_files(out: Path) -> list[Path]:
     if not root.is_dir() or root.is_symlink():
         return []
     return sorted(f for d in root.iterdir() if d.is_dir() and not d.is_symlink()
-                  for f in d.iterdir() if _RUN_FILE.fullmatch(f.name))
+                  for f in d.iterdir() if _RUN_FILE.fullmatch(f.name) and not f.is_dir())
 
 
 def _other_benchmark(out: Path, config: BenchConfig, specs: list[dict[str, Any]]) -> str | None:
@@ -593,7 +593,15 @@ def _check_bench_dir(out: Path, config: BenchConfig, specs: list[dict[str, Any]]
     """Refuse a directory that holds another benchmark unless ``force`` (reads only)."""
     if out.exists() and not out.is_dir():
         raise OutputDirError(f"benchmark directory {out} exists and is not a directory")
-    if force or not out.is_dir():
+    if not out.is_dir():
+        return
+    links = [p for p in (out / "runs", *{_run_path(out, s["method"], s["seed"]).parent for s in specs})
+             if p.is_symlink()]
+    if links:
+        raise OutputDirError(f"{links[0]} is a symbolic link; dereps writes the run records there "
+                             "and does not follow links out of the benchmark directory (remove it "
+                             "or choose another --out)")
+    if force:
         return
     why = _other_benchmark(out, config, specs)
     if why is not None:
@@ -627,7 +635,8 @@ def _clear_bench(out: Path) -> None:
             with contextlib.suppress(OSError):
                 d.rmdir()  # only if empty: never delete a user's files
     for name in (*RESULT_FILES, *BENCH_FIGURES):
-        (out / name).unlink(missing_ok=True)
+        if (out / name).is_symlink() or not (out / name).is_dir():
+            (out / name).unlink(missing_ok=True)
 
 
 def run_bench(config: BenchConfig, out: str | Path, *, progress: bool = False,

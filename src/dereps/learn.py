@@ -593,7 +593,7 @@ def _clear_run(out: Path) -> None:
     figdir = out / "figures"
     if figdir.is_dir() and not figdir.is_symlink():
         for f in figdir.iterdir():
-            if is_figure_name(f.name):
+            if is_figure_name(f.name) and (f.is_symlink() or not f.is_dir()):
                 f.unlink(missing_ok=True)
         _remove_stale_temporaries(out)
         with contextlib.suppress(OSError):
