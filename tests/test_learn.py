@@ -609,8 +609,11 @@ def test_resume_with_an_edited_task_file_is_refused(tmp_path: Path) -> None:
     learn(cfg(max_updates=2, task=str(task)), out, figures=False)
     before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     task.write_text(task.read_text().replace("[task]", "[task]\n# edited", 1))
-    with pytest.raises(DerepsError, match="differs from the one the checkpoint was written with"):
+    with pytest.raises(DerepsError, match=r"differs from the one the checkpoint was written with "
+                       r"\(its file was edited\); resume with the same task file"):
         learn(cfg(max_updates=3, task=str(task)), out, resume=True, figures=False)
+    with pytest.raises(DerepsError, match=rf"the task 'grasp' differs .* \(that was '{task}'\)"):
+        learn(cfg(max_updates=3, task="grasp"), out, resume=True, figures=False)
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
 
 

@@ -891,15 +891,17 @@ def _learn(
     task = skill.task
     digest = _demos_digest(demos_used)
     task_sha = task_digest(config.task)
+    if state is not None and meta.get("task_sha256", task_sha) != task_sha:
+        saved = meta["config"].get("task")
+        why = "its file was edited" if saved == config.task else f"that was {saved!r}"
+        raise CheckpointError(
+            f"the task {config.task!r} differs from the one the checkpoint was written with "
+            f"({why}); resume with the same task file"
+        )
     if state is not None and meta.get("demos_sha256", digest) != digest:
         raise CheckpointError(
             "the demonstrations differ from those the checkpoint was written with; "
             "resume with the same demonstrations"
-        )
-    if state is not None and meta.get("task_sha256", task_sha) != task_sha:
-        raise CheckpointError(
-            f"the task {config.task!r} differs from the one the checkpoint was written with "
-            "(its file was edited); resume with the same task file"
         )
     search = config.make_optimizer(prior, demo_promp.demo_weights, skill.task.reward_supremum)
     if state is not None:
