@@ -303,3 +303,11 @@ def test_messages_never_span_lines(capsys) -> None:
         _fail(ConfigError("first\n  second"))
     assert info.value.exit_code == 2
     assert capsys.readouterr().err == "error: first second\n"
+
+
+def test_control_characters_of_a_path_are_escaped_in_the_message(tmp_path: Path) -> None:
+    """A file name is the user's text: its escape codes must not reach the terminal."""
+    evil = tmp_path / "x\x1b[2Jy.npz"
+    r = invoke("learn", "--backend", "kinematic", "--demos", str(evil), "--out", str(tmp_path / "o"))
+    assert r.exit_code == 2
+    assert "\x1b" not in r.stderr and "x\\x1b[2Jy.npz: no such file or directory" in r.stderr

@@ -56,8 +56,14 @@ def _fail(exc: BaseException) -> NoReturn:
     text = " ".join(str(exc).split()) or type(exc).__name__
     if isinstance(exc, OSError) and not isinstance(exc, DerepsError):
         text = f"{type(exc).__name__}: {text}"
-    typer.secho(f"error: {text}", err=True, fg="red")
+    typer.secho(f"error: {_printable(text)}", err=True, fg="red")
     raise typer.Exit(2)
+
+
+def _printable(text: str) -> str:
+    """``text`` with control characters escaped (``\\x1b``): a file name or value of the
+    user's must not send escape codes to the terminal."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 class _Terminated(KeyboardInterrupt):
