@@ -134,7 +134,7 @@ def test_missing_file(tmp_path: Path) -> None:
 
 def test_carry_must_start_before_the_last_key() -> None:
     data = _builtin("grasp")
-    assert parse_task(data).demonstrator.carry_from == 1.6
+    assert parse_task(data).demonstrator.config.carry_from == 1.6
     data["demonstrator"]["carry_from"] = 3.9
     with pytest.raises(TaskFileError, match=r"demonstrator.carry_from = 3.9 s: must be at or before a key time"):
         parse_task(data)
@@ -214,3 +214,21 @@ def test_learn_table_and_reward_form_are_read() -> None:
     del data["learn"], data["reward"]
     t = parse_task(data, "x.toml")
     assert dict(t.learn) == {} and t.reward_form == "parts"
+
+
+def test_a_key_hold_that_overlaps_the_next_key_is_refused_at_load() -> None:
+    data = _builtin("assembly")
+    keys = data["demonstrator"]["keys"]
+    keys[1]["hold"] = keys[2]["time"] - keys[1]["time"]
+    with pytest.raises(TaskFileError, match=r"demonstrator: keys\[2\].time = .* must be after keys\[1\].time \+ hold"):
+        parse_task(data)
+
+
+def test_the_task_keys_are_the_demonstrators_key_poses() -> None:
+    from dereps.demos.demonstrator import DemonstratorSpec, KeyPose
+    from dereps.tasks import spec
+
+    dem = load_task("grasp").demonstrator
+    assert isinstance(dem, DemonstratorSpec) and all(isinstance(k, KeyPose) for k in dem.keys)
+    with pytest.warns(DeprecationWarning, match="KeyPose"):
+        assert spec.KeySpec is KeyPose
