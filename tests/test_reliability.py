@@ -60,8 +60,12 @@ def history_rows(out: Path) -> int:
         return 0
 
 
-def signal_at_update(out: Path, update: int, sig: int, *extra: str) -> subprocess.CompletedProcess:
-    """Start the run, send ``sig`` once update ``update`` is on disk, wait for the exit."""
+def signal_at_update(out: Path, update: int, sig: int, *extra: str,
+                     again: int | None = None) -> subprocess.CompletedProcess:
+    """Start the run, send ``sig`` once update ``update`` is on disk, wait for the exit.
+
+    ``again``: a second signal, sent every 2 ms for 40 ms after the first.
+    """
     p = dereps(*ARGS, "--out", str(out), *extra)
     try:
         while history_rows(out) < update + 1:  # rows: update 0 .. update
@@ -72,6 +76,12 @@ def signal_at_update(out: Path, update: int, sig: int, *extra: str) -> subproces
             except subprocess.TimeoutExpired:
                 pass
         p.send_signal(sig)
+        for _ in range(20 if again is not None else 0):
+            try:
+                p.wait(timeout=0.002)
+                break
+            except subprocess.TimeoutExpired:
+                p.send_signal(again)
         o, e = p.communicate(timeout=120)
     finally:
         if p.poll() is None:
@@ -152,3 +162,23 @@ def test_sigterm_is_handled_like_ctrl_c(tmp_path: Path) -> None:
     r = signal_at_update(out, 2, signal.SIGTERM)
     assert r.returncode == 143, r.stderr
     assert "Traceback" not in r.stderr and "Resume with:" in r.stderr
+
+
+@pytest.mark.parametrize(("first", "second"), [(signal.SIGINT, signal.SIGINT),
+                                               (signal.SIGINT, signal.SIGTERM),
+                                               (signal.SIGTERM, signal.SIGINT)])
+def test_a_second_signal_right_after_the_first_is_ignored(tmp_path: Path, first: int,
+                                                          second: int) -> None:
+    """An impatient double Ctrl-C (or a SIGTERM after it): the exit code of the first
+    signal, the resume message, no traceback (the second used to interrupt the handler
+    or kill the process by the signal)."""
+    r = signal_at_update(tmp_path / "run", 2, first, again=second)
+    e = r.stderr
+    # blocked while a checkpoint is written, both may be pending: the kernel then delivers
+    # the lower number (SIGINT) first, and that one counts
+    assert r.returncode in (128 + first, 128 + min(first, second)), e
+    assert "Traceback" not in e and "Error" not in e, e
+    lines = e.strip().splitlines()
+    assert lines[0].startswith("interrupted; the checkpoint of update ") and lines[-1].endswith("--resume"), e
+    r = run(*shlex.split(lines[-1])[1:])
+    assert r.returncode == 0, r.stderr

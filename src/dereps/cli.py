@@ -71,30 +71,69 @@ def _fail(exc: BaseException) -> NoReturn:
     text = " ".join(str(exc).split()) or type(exc).__name__
     if isinstance(exc, OSError) and not isinstance(exc, DerepsError):
         text = f"{type(exc).__name__}: {text}"
-    typer.secho(f"error: {text}", err=True, fg="red")
+    typer.secho(f"error: {_printable(text)}", err=True, fg="red")
     raise typer.Exit(2)
+
+
+def _printable(text: str) -> str:
+    """``text`` with control characters escaped (``\\x1b``): a file name or value of the
+    user's must not send escape codes to the terminal."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 class _Terminated(KeyboardInterrupt):
     """SIGTERM, handled like Ctrl-C."""
 
 
-def _on_sigterm(signum: int, frame: Any) -> None:
-    raise _Terminated()
+_interrupted: list[int] = []  # the signal that interrupted this process, once it came
+
+
+def _hold_signals() -> None:
+    """Block SIGINT/SIGTERM for the rest of the process.
+
+    Blocked, a later signal stays pending and is never delivered, not even
+    while the interpreter shuts down (which resets Python handlers to the
+    default action, the process would die by the signal and lose its exit
+    code).  Ignoring them instead (SIG_IGN) races with a signal already
+    caught ("OSError: Signal 15 ignored due to race condition").
+    """
+    with contextlib.suppress(AttributeError, ValueError):  # not POSIX, not the main thread
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+
+
+def _on_signal(signum: int, frame: Any) -> None:
+    """The first SIGINT/SIGTERM interrupts; every later one is held back.
+
+    A second Ctrl-C a few ms after the first (or a SIGTERM after it) would
+    otherwise interrupt the handler that prints the resume message, or kill
+    the process by the signal, losing the message and the exit code.
+    """
+    _hold_signals()
+    if _interrupted:
+        return
+    _interrupted.append(signum)
+    raise _Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
 
 
 @contextlib.contextmanager
 def _sigterm_as_interrupt() -> Iterator[None]:
-    """Within the block SIGTERM raises :class:`_Terminated` (a KeyboardInterrupt)."""
+    """Within the block SIGINT raises KeyboardInterrupt and SIGTERM :class:`_Terminated`.
+
+    After the first of them both are held back until the process exits.
+    """
     try:
-        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+        # a signal ignored by whoever started us (nohup, a background job) stays ignored
+        previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)
+                    if signal.getsignal(sig) is not signal.SIG_IGN}
     except ValueError:  # pragma: no cover - not the main thread
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        if not _interrupted:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
 
 
 def _resume_command() -> str:
@@ -173,6 +212,7 @@ def learn(
             res = run(cfg, out, resume=resume, force=force, progress=_progress_mode(quiet),
                       figures=figures)
         except KeyboardInterrupt as exc:
+            _hold_signals()  # again: unwinding may have restored the signal mask
             code = 128 + (signal.SIGTERM if isinstance(exc, _Terminated) else signal.SIGINT)
             done = _checkpointed_update(out)
             if done is None:
@@ -281,7 +321,8 @@ def bench(
     backend: Annotated[str, typer.Option(help="kinematic or mujoco.")] = "kinematic",
     workers: Annotated[int | None, typer.Option(help="Local worker processes (default: all cores).")] = None,
     ray: Annotated[str | None, typer.Option(help="Ray address: auto, local, or ray://host:port.")] = None,
-    out: Annotated[Path, typer.Option(help="Benchmark directory.")] = Path("runs/bench"),
+    out: Annotated[Path, typer.Option(help="Benchmark directory (the same options continue it).")] = Path("runs/bench"),
+    force: Annotated[bool, typer.Option(help="Overwrite a benchmark made with other options in --out.")] = False,
     figures: Annotated[bool, typer.Option(help="Write the figures.")] = True,
     demos: Annotated[Path | None, typer.Option(help="Demonstrations for every run (.npz, .h5, CSV dir); default: synthetic.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress (a bar on a terminal, else one line per run on stderr).")] = False,
@@ -296,9 +337,12 @@ def bench(
                               backend=backend, max_updates=max_updates, rollouts=rollouts,
                               kl_bound=kl_bound, workers=workers, ray=ray, seed_start=seed_start,
                               demos=str(demos) if demos else None)
-            res = run_bench(cfg, out, progress=_progress_mode(quiet), command=cmd, figures=figures)
+            res = run_bench(cfg, out, progress=_progress_mode(quiet), command=cmd, figures=figures,
+                            force=force)
         except KeyboardInterrupt as exc:
-            typer.secho(f"interrupted; finished runs are kept in {out}/runs/. Run the same command "
+            _hold_signals()  # again: unwinding may have restored the signal mask
+            again = "the same command" + (" without --force" if force else "")
+            typer.secho(f"interrupted; finished runs are kept in {out}/runs/. Run {again} "
                         "again to complete the benchmark.", err=True, fg="yellow")
             raise typer.Exit(128 + (signal.SIGTERM if isinstance(exc, _Terminated) else signal.SIGINT)) from None
         except (DerepsError, OSError) as exc:

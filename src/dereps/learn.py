@@ -22,7 +22,7 @@ import csv
 import hashlib
 import io
 import json
-import os
+import math
 import signal
 import sys
 import threading
@@ -36,14 +36,14 @@ from typing import Any
 import numpy as np
 
 from dereps import history
-from dereps.checkpoint import (
+from dereps.atomic import (
     atomic_write_bytes,
     atomic_write_text,
-    load_checkpoint,
+    fsync_dir,
     npz_bytes,
-    previous_path,
-    save_checkpoint,
+    remove_temporaries,
 )
+from dereps.checkpoint import load_checkpoint, previous_path, save_checkpoint
 from dereps.demos.demonstration import Demonstration
 from dereps.errors import (
     BackendError,
@@ -56,11 +56,13 @@ from dereps.errors import (
     TaskFileError,
     UnknownNameError,
 )
+from dereps.limits import check_counts, check_learning
+from dereps.lock import directory_lock
 from dereps.promp import GaussianBasis, ProMP
 from dereps.search import REPS, BufferConfig, ExpandedSearch, Gaussian, Optimizer, REPSConfig
 from dereps.skill import Skill, broad_prior, shape_metrics, synthesize_demos
 from dereps.tasks.reward import Evaluation, check_thresholds, metric_names
-from dereps.tasks.spec import TaskSpec, load_task
+from dereps.tasks.spec import TaskSpec, load_task, task_digest
 
 __all__ = [
     "LearnConfig",
@@ -85,6 +87,10 @@ class RewardEvaluationError(BackendError):
     the samples one by one, the index of the sample that raised.
     """
 
+
+#: Fewest samples of a demonstration the ProMP is fitted to (two samples give a
+#: degenerate fit whose quaternions vanish; a motion's shape needs more).
+MIN_DEMO_STEPS = 10
 
 #: Files of a run directory (``figures/`` holds the figures).
 OUTPUT_FILES = ("summary.json", "history.csv", "policy.npz", "trajectory.npz", "demos.npz",
@@ -206,6 +212,14 @@ class LearnConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
                 raise ConfigError(f"{name} must be a number, got {v!r}")
+        for name in ("revisit", "expand", "buffer", "lfd", "stop_at_threshold"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, bool(getattr(self, name)))
+        for name in ("backend", "optimizer", "revisit_mode", "demos"):
+            v = getattr(self, name)
+            if not isinstance(v, str) and not (name == "demos" and v is None):
+                raise ConfigError(f"{name} must be a string, got {v!r}")
         if not isinstance(self.task, str) or not self.task:
             raise ConfigError(f"task must be a task name or a TOML path, got {self.task!r}")
         if self.seed < 0:
@@ -239,6 +253,7 @@ class LearnConfig:
             raise ConfigError(f"n_basis (basis functions per DoF) must be an integer >= 2, got {self.n_basis}")
         if self.n_demos is not None and self.n_demos < 2:
             raise ConfigError(f"n_demos must be >= 2, got {self.n_demos}")
+        check_counts(rollouts=self.rollouts, n_basis=self.n_basis, n_demos=self.n_demos)
         self.reps_config()  # validates K, epsilon and the mechanism parameters
 
     def reps_config(self, reward_reference: float = 0.0) -> REPSConfig:
@@ -337,6 +352,8 @@ class LearnConfig:
         Keys that are not fields (written by another version) are ignored;
         the values are validated as in the constructor.
         """
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"a run's config must be a table of options, got {type(data).__name__}")
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in names})
 
@@ -438,6 +455,8 @@ def build_skill(
     from dereps.sim.backend import make_backend
 
     task = task or load_task(config.task)
+    check_learning(rollouts=config.rollouts, n_basis=config.n_basis, n_arms=task.n_arms,
+                   n_steps=task.n_steps)
     check_thresholds(task)
     rig = task.rig.build()
     check_timing(task)
@@ -446,6 +465,7 @@ def build_skill(
     backend = make_backend(config.backend, rig, task.scene, **options)
     root = np.random.default_rng(config.seed)
     demo_rng = np.random.default_rng(root.integers(2**63))
+    source = f"{config.demos}: " if demos is None and config.demos else ""
     if demos is None:
         demos = load_demonstrations(config.demos) if config.demos else synthesize_demos(
             task, demo_rng, config.n_demos)
@@ -455,6 +475,14 @@ def build_skill(
                          task.timing.max_duration_ratio)
     if len(demos) < 2:
         raise DemonstrationError(f"at least 2 demonstrations are needed, got {len(demos)}")
+    short = [i for i, d in enumerate(demos) if d.n_steps < MIN_DEMO_STEPS]
+    if short:
+        shown = ", ".join(f"{i} ({demos[i].n_steps})" for i in short[:10])
+        more = "" if len(short) <= 10 else f" (+{len(short) - 10} more)"
+        raise DemonstrationError(
+            f"{source}demonstration(s) {shown}{more} have fewer than {MIN_DEMO_STEPS} samples (in "
+            "parentheses); a ProMP fit needs samples spread over the motion: record them finer"
+        )
     if demos[0].n_arms != rig.n_arms:
         raise DemonstrationError(
             f"demonstrations have {demos[0].n_arms} arms, task {task.name!r} has {rig.n_arms}"
@@ -557,6 +585,13 @@ def _check_out_dir(out: Path, resume: bool, force: bool) -> None:
                           "overwrites it; pass one of them")
     if out.exists() and not out.is_dir():
         raise OutputDirError(f"output directory {out} exists and is not a directory")
+    figdir = out / "figures"
+    if figdir.is_symlink() or (figdir.exists() and not figdir.is_dir()):
+        raise OutputDirError(
+            f"{figdir} is {'a symbolic link' if figdir.is_symlink() else 'not a directory'}; "
+            "dereps writes its figures there and does not follow links out of the output "
+            "directory (remove it or choose another --out)"
+        )
     ckpt = out / "checkpoint.npz"
     if resume:
         if not ckpt.is_file() and not previous_path(ckpt).is_file():
@@ -573,45 +608,31 @@ def _check_out_dir(out: Path, resume: bool, force: bool) -> None:
 
 
 def _clear_run(out: Path) -> None:
-    """Delete the files of a previous run in ``out`` (only dereps' own files)."""
+    """Delete the files of a previous run in ``out``: only the names dereps writes.
+
+    The user's own files (in ``out`` or ``out/figures``) are kept, and a
+    ``figures`` link is never followed (:func:`_check_out_dir` refuses one).
+    """
+    from dereps.plots import is_figure_name
+
     for name in OUTPUT_FILES:
         (out / name).unlink(missing_ok=True)
     figdir = out / "figures"
-    if figdir.is_dir():
-        for f in figdir.glob("*.png"):
-            f.unlink(missing_ok=True)
+    if figdir.is_dir() and not figdir.is_symlink():
+        for f in figdir.iterdir():
+            if is_figure_name(f.name) and (f.is_symlink() or not f.is_dir()):
+                f.unlink(missing_ok=True)
+        _remove_stale_temporaries(out)
         with contextlib.suppress(OSError):
             figdir.rmdir()  # only if empty: never delete a user's files
 
 
 def _remove_stale_temporaries(out: Path) -> None:
-    """Temporary files left by a process killed in the middle of an atomic write."""
-    for name in OUTPUT_FILES:
-        for f in out.glob(f".{name}.*.tmp"):
-            f.unlink(missing_ok=True)
-        for f in out.glob(f".{name}.*.link"):
-            f.unlink(missing_ok=True)
+    """Temporaries of dereps' own files left by a process killed in an atomic write."""
+    from dereps.plots import is_figure_name
 
-
-@contextlib.contextmanager
-def _run_lock(out: Path) -> Iterator[None]:
-    """An exclusive advisory lock on ``out/.lock``: one writer per run directory."""
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - not POSIX
-        yield
-        return
-    fd = os.open(out / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise OutputDirError(
-                f"output directory {out} is in use by another dereps process"
-            ) from None
-        yield
-    finally:
-        os.close(fd)  # releases the lock
+    remove_temporaries(out, OUTPUT_FILES.__contains__)
+    remove_temporaries(out / "figures", is_figure_name)
 
 
 @contextlib.contextmanager
@@ -741,12 +762,16 @@ def learn(
         (``policy.npz``, ``history.csv`` and ``trajectory.npz`` byte for
         byte).  Only ``max_updates`` (and ``threads``) may differ from the
         checkpoint's config: a finished run resumed with a larger budget
-        continues to it, the same as a run started with that budget.  A
-        corrupted ``checkpoint.npz`` is reported and the previous one
-        (``checkpoint.prev.npz``) used, with a warning on stderr.
+        continues to it, the same as a run started with that budget (its
+        ``summary.json`` is removed until the new end).  The task file and
+        the demonstrations are compared by content (SHA-256), not by path:
+        an edited task file is refused.  A corrupted ``checkpoint.npz`` is
+        reported and the previous one (``checkpoint.prev.npz``) used, with a
+        warning on stderr; every metadata field is type- and range-checked.
     force : bool
-        Overwrite a previous run in ``out_dir`` (only dereps' own files are
-        deleted, and only once the new run has been validated).
+        Overwrite a previous run in ``out_dir`` (only the files dereps writes
+        are deleted, figures included, and only once the new run has been
+        validated; a ``figures`` link is refused).
     progress : bool, "plain" or callable
         True shows a rich progress bar (for a terminal); ``"plain"`` writes
         one line per update to stderr (at most one every 2 s, for logs:
@@ -800,9 +825,14 @@ def _load_resume_state(ckpt_path: Path, config: LearnConfig) -> tuple[dict[str, 
             f"warning: {exc}; resuming from the previous checkpoint {prev.name} "
             f"(update {int(state.get('search.updates', -1))})\n"
         )
-    # the budget may change: a run is a prefix of a longer one (nothing else depends on it)
-    free = ("threads", "max_updates")
-    saved = {k: v for k, v in meta.get("config", {}).items() if k not in free}
+    _check_meta(meta, ckpt_path)
+    # the budget may change: a run is a prefix of a longer one (nothing else depends on
+    # it); the task and the demonstrations are compared by their content (SHA-256), so
+    # the same files under another path (absolute or relative) are the same run
+    free = {"threads", "max_updates"}
+    free |= {"task"} if "task_sha256" in meta else set()
+    free |= {"demos"} if "demos_sha256" in meta else set()
+    saved = {k: v for k, v in meta["config"].items() if k not in free}
     now = {k: v for k, v in config.to_json().items() if k not in free}
     if saved != now:
         diff = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
@@ -810,18 +840,61 @@ def _load_resume_state(ckpt_path: Path, config: LearnConfig) -> tuple[dict[str, 
             f"the checkpoint was written with a different configuration ({', '.join(diff)}); "
             "resume with the same options"
         )
-    for key in ("rng", "first_success", "max_kl", "n_rollouts", "wall_s"):
-        if key not in meta:
-            raise CheckpointError(f"checkpoint {ckpt_path} lacks {key!r}; it was not written by learn()")
     if "history" not in state:
         raise CheckpointError(f"checkpoint {ckpt_path} lacks the history; it was not written by learn()")
-    done = int(meta.get("updates", 0))
+    done = meta["updates"]
     if config.max_updates < done:
         raise CheckpointError(
             f"the checkpoint is at update {done}; resume with max_updates >= {done} "
             f"(got {config.max_updates})"
         )
     return state, meta
+
+
+#: Type and range of every checkpoint meta field learn() writes (None: may be null).
+_META_INTS = {"updates": False, "n_rollouts": False, "first_success": True}
+_META_FLOATS = ("max_kl", "wall_s")
+_META_STRINGS = {"rng": True, "demos_sha256": False, "task_sha256": False}  # required?
+_INT_MAX = 2**63 - 1
+
+
+def _check_meta(meta: Mapping[str, Any], path: Path) -> None:
+    """Refuse checkpoint metadata with a missing field, a wrong type or an out-of-range value.
+
+    The checksum proves only that the file is what some writer wrote; this
+    makes sure it is what :func:`learn` writes, before any value is used.
+
+    Raises
+    ------
+    CheckpointError
+        Naming the field, its value and what it must be.
+    """
+    def bad(key: str, what: str) -> CheckpointError:
+        shown = repr(meta.get(key))
+        shown = shown if len(shown) <= 60 else shown[:57] + "..."
+        return CheckpointError(f"checkpoint {path}: meta field {key!r} = {shown} must be {what}; "
+                               "it was not written by learn()")
+
+    for key in ("config", *_META_INTS, *_META_FLOATS, "rng"):
+        if key not in meta:
+            raise CheckpointError(f"checkpoint {path} lacks {key!r}; it was not written by learn()")
+    if not isinstance(meta["config"], dict):
+        raise bad("config", "a table of the run's options")
+    for key, nullable in _META_INTS.items():
+        v = meta[key]
+        if v is None and nullable:
+            continue
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= _INT_MAX:
+            raise bad(key, f"an integer in [0, {_INT_MAX}]" + (" or null" if nullable else ""))
+    if meta["first_success"] is not None and meta["first_success"] > meta["updates"]:
+        raise bad("first_success", f"at most the update count ({meta['updates']}) or null")
+    for key in _META_FLOATS:
+        v = meta[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise bad(key, "a finite number >= 0")
+    for key, required in _META_STRINGS.items():
+        if (required or key in meta) and not isinstance(meta.get(key), str):
+            raise bad(key, "a string")
 
 
 def _learn(
@@ -852,6 +925,14 @@ def _learn(
     for note in notes:
         warnings.warn(note, DerepsWarning, stacklevel=3)
     digest = demos_digest(demos_used)
+    task_sha = task_digest(config.task)
+    if state is not None and meta.get("task_sha256", task_sha) != task_sha:
+        saved = meta["config"].get("task")
+        why = "its file was edited" if saved == config.task else f"that was {saved!r}"
+        raise CheckpointError(
+            f"the task {config.task!r} differs from the one the checkpoint was written with "
+            f"({why}); resume with the same task file"
+        )
     if state is not None and meta.get("demos_sha256", digest) != digest:
         raise CheckpointError(
             "the demonstrations differ from those the checkpoint was written with; "
@@ -918,7 +999,7 @@ def _learn(
     # Validated: now (and only now) the output directory is touched.
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        stack.enter_context(_run_lock(out))
+        stack.enter_context(directory_lock(out))
         if not resume and not force:
             # again, under the lock: another run may have started here while this one was
             # being validated (the first check cannot hold a lock: it must write nothing)
@@ -926,6 +1007,9 @@ def _learn(
         if force:
             _clear_run(out)
         _remove_stale_temporaries(out)
+        if resume:  # summary.json means "every other output is complete": not while resuming
+            (out / "summary.json").unlink(missing_ok=True)
+            fsync_dir(out)
 
     def save() -> None:
         if out is None or ckpt_path is None:
@@ -937,7 +1021,7 @@ def _learn(
                 "config": config.to_json(), "rng": json.dumps(search_rng.bit_generator.state),
                 "first_success": first_success, "max_kl": max_kl, "n_rollouts": n_rollouts,
                 "wall_s": wall_before + _time.perf_counter() - t_start, "demos_sha256": digest,
-                "updates": search.updates,
+                "task_sha256": task_sha, "updates": search.updates,
             })
             atomic_write_text(out / "history.csv", _csv_text(header, rows))
 

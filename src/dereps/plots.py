@@ -8,13 +8,24 @@
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["learning_figures", "reward_figure", "metrics_figure", "trajectory_figure"]
+from dereps.atomic import atomic_savefig
+
+__all__ = ["learning_figures", "reward_figure", "metrics_figure", "trajectory_figure",
+           "is_figure_name"]
+
+_FIGURE_NAME = re.compile(r"(reward|metrics|trajectories)\.png|skill_t[0-9]+\.[0-9]{2}s\.png")
+
+
+def is_figure_name(name: str) -> bool:
+    """Whether ``name`` is one :func:`learning_figures` writes (``--force`` deletes only those)."""
+    return _FIGURE_NAME.fullmatch(name) is not None
 
 
 def _plt() -> Any:
@@ -43,7 +54,7 @@ def reward_figure(path: Path, header: Sequence[str], rows: Sequence[Sequence[flo
     ax.set_title(title)
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    atomic_savefig(fig, path, dpi=120)
     plt.close(fig)
     return path
 
@@ -62,7 +73,7 @@ def metrics_figure(path: Path, header: Sequence[str], rows: Sequence[Sequence[fl
     ax.set_ylabel("metric of the mean (m or rad)")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    atomic_savefig(fig, path, dpi=120)
     plt.close(fig)
     return path
 
@@ -96,7 +107,7 @@ def trajectory_figure(path: Path, time: np.ndarray, demos: Sequence[Any], initia
         axes[-1, a].set_xlabel("time (s)")
     axes[0, 0].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    atomic_savefig(fig, path, dpi=110)
     plt.close(fig)
     return path
 

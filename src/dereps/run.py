@@ -77,9 +77,15 @@ def load_run(run_dir: str | Path, backend: str | None = None) -> FinishedRun:
             cov = np.array(z["cov"], dtype=float)
     except (OSError, ValueError, KeyError) as exc:
         raise CheckpointError(f"{run} is not a finished run directory ({exc})") from None
-    if not isinstance(summary, dict):
-        raise CheckpointError(f"{run}/summary.json is not a run summary")
-    cfg = LearnConfig.from_json(summary.get("config", {}))
+    if not isinstance(summary, dict) or not isinstance(summary.get("config"), dict):
+        got = type(summary.get("config") if isinstance(summary, dict) else summary).__name__
+        raise CheckpointError(f"{run}/summary.json was not written by dereps learn (its "
+                              f"{'config' if isinstance(summary, dict) else 'content'} is a "
+                              f"JSON {got}, not an object)")
+    missing = [k for k in ("task", "backend", "n_basis") if k not in summary["config"]]
+    if missing:  # the defaults would silently re-create another run
+        raise CheckpointError(f"{run}/summary.json: its config lacks {', '.join(missing)}")
+    cfg = LearnConfig.from_json(summary["config"])
     if backend is not None:
         cfg = dataclasses.replace(cfg, backend=backend)
     demos = load_demonstrations(run / "demos.npz")

@@ -16,6 +16,7 @@ Units: metres, seconds, radians, kilograms; quaternions (w, x, y, z).
 from __future__ import annotations
 
 import tomllib
+import unicodedata
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -27,6 +28,7 @@ from numpy.typing import NDArray
 
 from dereps.demos.demonstrator import DemonstratorConfig, DemonstratorSpec, KeyPose
 from dereps.errors import ConfigError, InvalidInputError, TaskFileError, UnknownNameError
+from dereps.limits import check_demonstrator
 
 __all__ = [
     "TaskSpec",
@@ -71,6 +73,21 @@ TIMINGS = ("stretch", "trim")
 
 
 # ----------------------------------------------------------------- helpers
+#: Integers beyond this (TOML allows up to int64) are out of every range of a task file.
+_INT_LIMIT = 2**53
+#: Largest magnitude of a non-quaternion vector entry (positions, m; colours).
+_VECTOR_LIMIT = 1e3
+
+
+def _short(v: Any) -> str:
+    """``repr(v)``, at most 60 characters (a value may be a 3000-deep array)."""
+    try:
+        text = repr(v)
+    except RecursionError:
+        text = f"<deeply nested {type(v).__name__}>"
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 class _Reader:
     """Strict reader of one TOML table: tracks which keys were consumed."""
 
@@ -99,8 +116,11 @@ class _Reader:
             return v
         if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and not isinstance(v, int)):
             raise TaskFileError(
-                f"{self._key(k)} must be {'an integer' if integer else 'a number'}, got {v!r}"
+                f"{self._key(k)} must be {'an integer' if integer else 'a number'}, got {_short(v)}"
             )
+        if isinstance(v, int) and abs(v) > _INT_LIMIT:  # beyond int64/float: out of any range
+            lo_s = "(" if lo_open else "["
+            raise TaskFileError(f"{self._key(k)} = {_short(v)} is out of range {lo_s}{lo}, {hi}]")
         if not np.isfinite(v) or v < lo or v > hi or (lo_open and v == lo):
             lo_s = "(" if lo_open else "["
             raise TaskFileError(f"{self._key(k)} = {v} is out of range {lo_s}{lo}, {hi}]")
@@ -111,7 +131,10 @@ class _Reader:
         if v is default and default is not ...:
             return v
         if not isinstance(v, str):
-            raise TaskFileError(f"{self._key(k)} must be a string, got {v!r}")
+            raise TaskFileError(f"{self._key(k)} must be a string, got {_short(v)}")
+        if any(unicodedata.category(c) in ("Cc", "Cf") for c in v):  # escapes, bidi overrides
+            raise TaskFileError(f"{self._key(k)} = {_short(v)} holds control characters "
+                                "(they would be sent to the terminal)")
         if choices is not None and v not in choices:
             raise TaskFileError(f"{self._key(k)} = {v!r}; valid values are: {', '.join(choices)}")
         return v
@@ -129,18 +152,24 @@ class _Reader:
             return v
         try:
             a = np.array(v, dtype=float)
-        except (TypeError, ValueError):
-            raise TaskFileError(f"{self._key(k)} must be an array of numbers, got {v!r}") from None
+        except (TypeError, ValueError, OverflowError):  # OverflowError: an integer beyond float
+            raise TaskFileError(f"{self._key(k)} must be an array of numbers, got {_short(v)}") from None
         want = shape if shape is not None else ((n,) if n is not None else None)
         if want is not None and (a.ndim != len(want) or any(w not in (-1, s) for w, s in zip(want, a.shape, strict=False))):
             raise TaskFileError(f"{self._key(k)} must have shape {want}, got {a.shape}")
         if not np.all(np.isfinite(a)):
             raise TaskFileError(f"{self._key(k)} contains non-finite values")
+        if not unit and np.any(np.abs(a) > _VECTOR_LIMIT):  # huge numbers overflow later
+            raise TaskFileError(f"{self._key(k)} has an entry beyond +-{_VECTOR_LIMIT:g} "
+                                f"(m; a task is a few metres across): {_short(v)}")
         if unit:
-            nrm = np.linalg.norm(a, axis=-1, keepdims=True)
-            if np.any(nrm < 1e-6):
+            # scaled first: the norm of [1e300, 1e300, 0, 0] overflows to inf
+            scale = np.max(np.abs(a), axis=-1, keepdims=True)
+            b = a / np.where(scale > 0, scale, 1.0)  # largest entry +-1
+            nrm = np.linalg.norm(b, axis=-1, keepdims=True)
+            if np.any((scale == 0) | (nrm < 1e-6 / np.maximum(scale, 1e-300))):
                 raise TaskFileError(f"{self._key(k)}: quaternion of zero norm")
-            a = a / nrm
+            a = b / nrm
         return a
 
     def table(self, k: str, default: Any = ...) -> _Reader:
@@ -421,6 +450,14 @@ def _parse_objects(r: _Reader) -> tuple[Any, Any]:
             )
         )
         g.done()
+    seen: dict[tuple[int, float], int] = {}
+    for i, gr in enumerate(grasps):
+        j = seen.setdefault((gr.arm, gr.time), i)
+        if j != i:
+            raise TaskFileError(
+                f"grasps[{i}]: arm {gr.arm} already grasps {grasps[j].obj!r} at t = {gr.time:g} s "
+                f"(grasps[{j}]); an arm grasps one object at a time"
+            )
     return objects, grasps
 
 
@@ -546,6 +583,9 @@ def _parse_demonstrator(root: _Reader, A: int, duration: float) -> DemonstratorS
     )
     try:
         dem = DemonstratorSpec(tuple(keys), config)
+        # and the synthetic demonstrations must fit in memory
+        check_demonstrator(keys[-1].time + keys[-1].hold - keys[0].time, config.dt,
+                           config.timing_jitter, config.n_demos, A)
     except (InvalidInputError, ConfigError) as exc:
         raise TaskFileError(f"demonstrator: {exc}") from None
     if config.carry_from is not None and not any(k.time >= config.carry_from for k in keys[:-1]):
@@ -681,12 +721,20 @@ def builtin_tasks() -> tuple[str, ...]:
     return tuple(sorted(p.name[:-5] for p in files.iterdir() if p.name.endswith(".toml")))
 
 
+#: Largest task file read (the built-in ones are a few kB).
+_MAX_TASK_BYTES = 1 << 20
+
+
 def _task_bytes(name_or_path: str | Path) -> tuple[bytes, str]:
     """Bytes and display name of a built-in task or a task file."""
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.exists():
-        if not p.is_file():
+        if not p.exists():
             raise TaskFileError(f"task file {str(p)!r} does not exist")
+        if not p.is_file():  # a FIFO would block forever, a device never end
+            raise TaskFileError(f"task file {str(p)!r} is not a regular file")
+        if p.stat().st_size > _MAX_TASK_BYTES:
+            raise TaskFileError(f"task file {str(p)!r} is larger than {_MAX_TASK_BYTES} bytes")
         return p.read_bytes(), p.name
     name = str(name_or_path)
     if name not in builtin_tasks():
@@ -716,7 +764,12 @@ def load_task(name_or_path: str | Path) -> TaskSpec:
         data = tomllib.loads(text.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise TaskFileError(f"{source}: not valid TOML: {exc}") from None
-    return parse_task(data, source)
+    except RecursionError:
+        raise TaskFileError(f"{source}: not valid TOML: nested too deeply") from None
+    try:
+        return parse_task(data, source)
+    except RecursionError:  # a 3000-deep array where a number or vector belongs
+        raise TaskFileError(f"{source}: a value is nested too deeply") from None
 
 
 def __getattr__(name: str) -> Any:
