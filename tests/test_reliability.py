@@ -178,7 +178,7 @@ def test_a_second_signal_right_after_the_first_is_ignored(tmp_path: Path, first:
     # the lower number (SIGINT) first, and that one counts
     assert r.returncode in (128 + first, 128 + min(first, second)), e
     assert "Traceback" not in e and "Error" not in e, e
-    lines = e.strip().splitlines()
+    lines = [ln for ln in e.strip().splitlines() if not ln.startswith("warning: ")]  # joint speeds
     assert lines[0].startswith("interrupted; the checkpoint of update ") and lines[-1].endswith("--resume"), e
     r = run(*shlex.split(lines[-1])[1:])
     assert r.returncode == 0, r.stderr

@@ -31,7 +31,7 @@ def test_a_malformed_summary_is_one_line(tmp_path: Path, summary, match: str) ->
     run = tmp_path / "run"
     run.mkdir()
     (run / "summary.json").write_text(json.dumps(summary))
-    (run / "policy.npz").write_bytes(npz_bytes({"mean": np.zeros(420)}))
+    (run / "policy.npz").write_bytes(npz_bytes({"mean": np.zeros(420), "cov": np.eye(420)}))
     r = CliRunner().invoke(app, ["render", str(run)], catch_exceptions=False)
     assert r.exit_code == 2, r.output
     lines = r.stderr.strip().splitlines()
