@@ -265,3 +265,24 @@ def test_a_capture_whose_panel_was_left_floating_is_not_a_success() -> None:
     assert ev.metrics["object_angle_rad"][2] == pytest.approx(0.03, rel=1e-9)
     assert ev.success.tolist() == [True, False, False]
     assert ev.rewards[0] == pytest.approx(0.0, abs=1e-12) and ev.rewards[1] < ev.rewards[2] < 0.0
+
+
+@pytest.mark.parametrize(("offset", "ok"), [
+    ([0.0, 8e-4, 0.0], True),    # 0.8 mm deeper along the insertion axis: still short of the bottom
+    ([0.0, -1.5e-3, 0.0], False),  # 1.5 mm shallower: beyond the 1 mm depth limit
+    ([6e-4, 0.0, 0.0], False),   # 0.6 mm sideways: beyond half the clearance
+    ([3e-4, 5e-4, -3e-4], True),
+])
+def test_the_insertion_axis_splits_depth_from_lateral_offset(offset: list[float], ok: bool) -> None:
+    task = load_task("assembly")
+    np.testing.assert_allclose(task.mating_axis, [0.0, 1.0, 0.0])
+    ro = _rollout(task, K=1)
+    pos = ro.object_pos.copy()
+    pos[0, :, ro.object_index("protrusion")] += np.asarray(offset)  # the groove's frame is the world's here
+    ev = evaluate(task, _with(ro, object_pos=pos))
+    dx, dy, dz = offset
+    assert ev.metrics["part_relative_error_m"][0] == pytest.approx(np.hypot(dx, dz), abs=1e-12)
+    assert ev.metrics["part_insertion_error_m"][0] == pytest.approx(abs(dy), abs=1e-12)
+    assert bool(ev.success[0]) is ok
+    # the reward sees the whole offset
+    assert ev.rewards[0] == pytest.approx(-task.part_pos_weight * (dx**2 + dy**2 + dz**2), rel=1e-9)

@@ -73,6 +73,9 @@ CASES = [
     ("learn.kl_bound", "big", "learn.kl_bound"),
     ("learn.expand", 1, "learn.expand"),
     ("learn.max_updates", 2.5, "learn.max_updates"),
+    ("mating.axis", [0.0, 1.0], "mating.axis"),
+    ("mating.axis", [0.0, 0.0, 0.0], "zero norm"),
+    ("mating.depth", 1.0, "mating.depth"),
 ]
 
 

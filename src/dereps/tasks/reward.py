@@ -22,7 +22,9 @@ positions the docking points imply when each part keeps its initial
 attitude), and ``theta_rel`` the geodesic angle between the parts' relative
 orientation ``q_1^* q_i`` at ``t2`` and the mated one (the initial relative
 orientation).  These are the ``part_relative_error_m`` and
-``part_relative_angle_rad`` metrics (their maximum over the parts), which the
+``part_relative_angle_rad`` metrics (their maximum over the parts; with an
+insertion axis, ``[mating] axis``, ``part_relative_error_m`` is the lateral
+part of ``e_rel`` and ``part_insertion_error_m`` its axial part), which the
 built-in assembly tasks threshold with limits derived from the parts'
 clearance and engagement length (see the task files).  ``w_p`` and
 ``w_theta`` are ``[reward] part_pos_weight`` (1/m^2) and
@@ -128,6 +130,8 @@ def metric_names(task: TaskSpec) -> tuple[str, ...]:
         names += ["object_error_m", "object_angle_rad"]
     if task.kind == "assembly" and _mating_pairs(task):
         names += ["part_relative_error_m", "part_relative_angle_rad"]
+        if task.mating_axis is not None:
+            names.append("part_insertion_error_m")
     if task.kind == "grasp":
         names += ["attitude_max_rad", "attitude_mean_rad", "goal_error_m", "grip_slip_m"]
     names += ["base_attitude_change_rad", "base_drift_m"]
@@ -199,9 +203,9 @@ def part_errors(task: TaskSpec, rollout: Rollout) -> tuple[NDArray[np.float64], 
 
     Returns
     -------
-    pos_err : ndarray, shape (K, P - 1)
-        ``|| R_1(t2)^T (p_i - p_1) - R_1(0)^T (d_i - d_1) ||`` for parts
-        ``i = 2..P``, m (module docstring).
+    pos_err : ndarray, shape (K, P - 1, 3)
+        ``R_1(t2)^T (p_i - p_1) - R_1(0)^T (d_i - d_1)`` for parts
+        ``i = 2..P``, m, in the first part's frame (module docstring).
     angle_err : ndarray, shape (K, P - 1)
         Geodesic angle between ``q_1^* q_i`` at t2 and the mated relative
         orientation, rad.
@@ -222,7 +226,7 @@ def part_errors(task: TaskSpec, rollout: Rollout) -> tuple[NDArray[np.float64], 
         q = _quat_at(time, rollout.object_quat[:, :, i], t2)
         rel = rotate(quat_conjugate(q1), p - p1)                 # part i in part 1's frame
         rel_d = rotate(quat_conjugate(first.quat), part.pos - first.pos)
-        pos_err.append(np.linalg.norm(rel - rel_d, axis=-1))
+        pos_err.append(rel - rel_d)
         mated = quat_multiply(quat_conjugate(first.quat), part.quat)
         ang_err.append(quat_angle(mated, quat_multiply(quat_conjugate(q1), q)))
     return np.stack(pos_err, axis=1), np.stack(ang_err, axis=1)
@@ -307,11 +311,17 @@ def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
                                      + task.part_angle_weight * obj_ang**2, axis=1)
         if _mating_pairs(task):
             # the parts themselves at t2: largest error of any part relative to the first
-            pos_err, ang_err = part_errors(task, rollout)
-            metrics["part_relative_error_m"] = pos_err.max(axis=1)
+            err, ang_err = part_errors(task, rollout)  # (K, P-1, 3), (K, P-1)
+            if task.mating_axis is None:
+                metrics["part_relative_error_m"] = np.linalg.norm(err, axis=-1).max(axis=1)
+            else:  # lateral (against the clearance) and axial (the insertion depth)
+                axial = err @ task.mating_axis
+                lateral = err - axial[..., None] * task.mating_axis
+                metrics["part_relative_error_m"] = np.linalg.norm(lateral, axis=-1).max(axis=1)
+                metrics["part_insertion_error_m"] = np.abs(axial).max(axis=1)
             metrics["part_relative_angle_rad"] = ang_err.max(axis=1)
             if task.reward_form == "parts":
-                cost = cost + np.sum(task.part_pos_weight * pos_err**2
+                cost = cost + np.sum(task.part_pos_weight * np.sum(err**2, axis=-1)
                                      + task.part_angle_weight * ang_err**2, axis=1)
         rewards = -cost - penalty
     else:

@@ -368,6 +368,13 @@ class TaskSpec:
         The task's learner defaults (``[learn]``, keys of :data:`LEARN_KEYS`);
         empty: the library's defaults.
     timing : DemoTimingSpec
+    mating_axis : ndarray, shape (3,), or None
+        Insertion axis of the mating parts in the first part's frame
+        (``[mating] axis``, unit): splits the parts' relative position error
+        into its lateral part (``part_relative_error_m``, against the
+        clearance) and its axial part (``part_insertion_error_m``, the
+        insertion depth).  None: ``part_relative_error_m`` is the whole 3-D error.
+    timing : DemoTimingSpec
         How demonstrations are put on the task's time axis (``[demonstrations]``).
     """
 
@@ -389,6 +396,7 @@ class TaskSpec:
     part_angle_weight: float = 0.0
     learn: Mapping[str, Any] = field(default_factory=dict)
     timing: DemoTimingSpec = DemoTimingSpec()
+    mating_axis: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         if not self.reward_form:
@@ -648,6 +656,11 @@ def parse_task(data: Mapping[str, Any], source: str = "<task>") -> TaskSpec:
         ) if kind == "assembly" else (0.0, 0.0)
         rw.done()
         learn = _parse_learn(root.table("learn", None))
+        mating_axis = None
+        if "mating" in data:
+            mt = root.table("mating")
+            mating_axis = mt.vector("axis", 3, unit=True)
+            mt.done()
 
         rig = _parse_rig(root.table("rig"))
         A = rig.n_arms
@@ -712,7 +725,7 @@ def parse_task(data: Mapping[str, Any], source: str = "<task>") -> TaskSpec:
         raise TaskFileError(f"{source}: {exc}") from None
     return TaskSpec(name, kind, description, duration, n_steps, rate, rig, scene,
                     tuple(targets), attitude, thresholds, base_penalty, dem, form,
-                    part_weights[0], part_weights[1], learn, timing)
+                    part_weights[0], part_weights[1], learn, timing, mating_axis)
 
 
 def builtin_tasks() -> tuple[str, ...]:
