@@ -178,13 +178,18 @@ def test_reward_sums_every_arms_targets(name: str) -> None:
 
 def test_part_relative_error_with_a_panel_held_by_two_arms() -> None:
     task = load_task("space_assembly3")
-    ro = _rollout(task)
+    ro = _rollout(task, K=3)
     assert evaluate(task, ro).metrics["part_relative_error_m"].max() < 1e-12
     obj = ro.object_pos.copy()
     obj[1, :, task.scene.object_names.index("part"), 2] -= 1.5e-3  # part 1.5 mm short in z
+    obj[2, :, task.scene.object_names.index("part"), 1] += 0.7e-3  # part 0.7 mm sideways in y
     ev = evaluate(task, Rollout(**{**ro.__dict__, "object_pos": obj}))
+    # z is the socket's insertion axis ([mating] axis): depth, not lateral offset
     assert ev.metrics["part_relative_error_m"][0] == pytest.approx(0.0, abs=1e-12)
-    assert ev.metrics["part_relative_error_m"][1] == pytest.approx(1.5e-3)
+    assert ev.metrics["part_insertion_error_m"][1] == pytest.approx(1.5e-3)
+    assert ev.metrics["part_relative_error_m"][1] == pytest.approx(0.0, abs=1e-12)
+    assert ev.metrics["part_relative_error_m"][2] == pytest.approx(0.7e-3)
+    assert ev.success.tolist() == [True, False, False]
 
 
 def test_base_attitude_penalty_on_a_known_base_motion() -> None:
