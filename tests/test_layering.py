@@ -34,6 +34,10 @@ FLOORS: dict[str, int] = {
     "dereps.cli": 9, "dereps": 9,
 }
 
+#: The pieces of the learning run (:mod:`dereps.learn`), bottom first: each imports
+#: only the pieces before it (the package's ``__init__`` re-exports them all).
+LEARN_PIECES = ("config", "result", "evaluate", "build", "resume", "rundir", "loop")
+
 #: Stubs left at old import paths (:mod:`dereps.deprecation`): they forward to
 #: the new place, which may be a floor above; ``test_old_import_paths_...`` checks them.
 SHIMS: dict[str, str] = {
@@ -146,6 +150,18 @@ def test_there_is_no_import_cycle() -> None:
         if m not in state:
             visit(m, [])
     assert not cycles, "import cycles:\n" + "\n".join(" -> ".join(c) for c in cycles)
+
+
+def test_the_pieces_of_the_learning_run_import_only_the_pieces_before_them() -> None:
+    graph = _graph()
+    pieces = {f"dereps.learn.{p}": i for i, p in enumerate(LEARN_PIECES)}
+    assert set(pieces) == {m for m in graph if m.startswith("dereps.learn.")}, \
+        "a module of dereps.learn is missing from LEARN_PIECES (or listed and gone)"
+    bad = sorted(
+        f"{m} imports {t}" for m, i in pieces.items() for t in graph[m]
+        if t == "dereps.learn" or (t in pieces and pieces[t] >= i)
+    )
+    assert not bad, bad
 
 
 def test_the_checks_see_an_upward_import(tmp_path: Path) -> None:

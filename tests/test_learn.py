@@ -295,7 +295,7 @@ def test_output_dir_with_another_run_is_refused(tmp_path: Path) -> None:
 def test_a_run_started_meanwhile_in_the_same_directory_is_not_clobbered(
         tmp_path: Path, monkeypatch) -> None:
     """Another process fills the directory while this run validates its inputs."""
-    import dereps.learn as L
+    import dereps.learn.loop as L
 
     out = tmp_path / "run"
     real = L.build_skill

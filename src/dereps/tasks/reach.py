@@ -27,7 +27,7 @@ from dereps.errors import TaskFileError
 from dereps.robots.panda import DH_A, DH_D, FLANGE_D, TCP_Z
 from dereps.rotations import quat_to_matrix
 
-__all__ = ["PANDA_REACH", "SHOULDER_HEIGHT", "shoulders", "task_points", "check_task_reach"]
+__all__ = ["PANDA_REACH", "SHOULDER_HEIGHT", "shoulders", "task_points", "check_task_reach", "check_reachable"]
 
 #: Height of the shoulder (joints 1 and 2 intersect) above the arm base, m.
 SHOULDER_HEIGHT = float(DH_D[0])
@@ -95,3 +95,43 @@ def check_task_reach(task: Any, rig: Any) -> None:
             f"task {task.name!r}: point(s) out of reach (a Panda's TCP is at most "
             f"{PANDA_REACH:.3f} m from its shoulder): {'; '.join(bad)}"
         )
+
+
+def check_reachable(task: Any, rig: Any) -> None:
+    """Refuse a task asking for TCP positions or demonstrator key poses some arm cannot reach.
+
+    Every target, grasp point and grasp goal must be within the arm's reach
+    (:func:`check_task_reach`).  Each key pose of each
+    arm of the demonstrator (if the task has one) is solved by IK on its own
+    (from the arm's initial posture); a pose the IK cannot meet within its
+    tolerance is reported with the arm, the key and the residual.
+
+    Raises
+    ------
+    TaskFileError
+        Naming every unreachable point or (key, arm) pair.
+    """
+    check_task_reach(task, rig)
+    if task.demonstrator is None:
+        return
+    keys = task.demonstrator.keys
+    pos = np.array([k.pos for k in keys], dtype=float)[:, None]  # (keys, 1, A, 3)
+    quat = np.array([k.quat for k in keys], dtype=float)[:, None]
+    res = rig.ik_trajectory(pos, quat)
+    if bool(np.all(res.ok)):
+        return
+    perr, rerr = res.pos_error[:, 0], res.rot_error[:, 0]  # (keys, A)
+    bad = []
+    for a in range(perr.shape[1]):
+        for i in np.flatnonzero(~np.isfinite(perr[:, a]) | (perr[:, a] > _REACH_TOL_M)
+                                | ~np.isfinite(rerr[:, a]) | (rerr[:, a] > _REACH_TOL_RAD)):
+            bad.append(f"arm {a} at demonstrator.keys[{i}] (t = {keys[i].time:g} s, "
+                       f"pos {np.round(keys[i].pos[a], 3).tolist()} m): IK residual "
+                       f"{perr[i, a]:.3g} m, {rerr[i, a]:.3g} rad")
+    if bad:
+        raise TaskFileError(f"task {task.name!r}: key pose(s) out of reach: {'; '.join(bad)}")
+
+
+#: IK residuals above which a key pose counts as unreachable (loose: IK meets 1e-5).
+_REACH_TOL_M = 1e-3
+_REACH_TOL_RAD = 1e-2
