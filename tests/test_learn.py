@@ -63,6 +63,22 @@ def column(path: Path, name: str) -> np.ndarray:
     return rows[:, header.index(name)]
 
 
+#: Every public name of ``dereps.learn`` when it was one module (a package of pieces since).
+OLD_MODULE_NAMES = ("RewardEvaluationError", "MIN_DEMO_STEPS", "OUTPUT_FILES", "OPTIMIZERS", "METHODS",
+                    "SWITCHES", "LearnConfig", "config_for_method", "LearnResult", "HISTORY_BASE",
+                    "build_skill", "check_timing", "check_reachable", "demos_digest", "learn",
+                    "history_fields")
+
+
+def test_every_name_of_the_old_module_still_imports_from_dereps_learn() -> None:
+    import dereps.learn as L
+
+    missing = [n for n in OLD_MODULE_NAMES if not hasattr(L, n)]
+    assert not missing, f"dereps.learn no longer exports {missing}"
+    assert set(OLD_MODULE_NAMES) <= set(L.__all__)
+    assert L.learn.__module__ == "dereps.learn.loop"  # the function, not a submodule of that name
+
+
 @pytest.fixture(scope="module")
 def run12(tmp_path_factory) -> Path:
     """One 12-update kinematic assembly run with figures (seed 0)."""

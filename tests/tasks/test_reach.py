@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 
 from dereps.errors import TaskFileError
-from dereps.learn import LearnConfig, build_skill, check_reachable
+from dereps.learn import LearnConfig, build_skill
 from dereps.robots import panda
 from dereps.tasks.reach import (
     PANDA_REACH,
     SHOULDER_HEIGHT,
+    check_reachable,
     check_task_reach,
     shoulders,
     task_points,

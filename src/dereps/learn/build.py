@@ -118,7 +118,6 @@ def check_timing(task: TaskSpec) -> None:
             )
 
 
-
 def demos_digest(demos: Sequence[Demonstration]) -> str:
     """SHA-256 (hex) of demonstrations' arrays: the same for the same data in any file format."""
     h = hashlib.sha256()

@@ -27,7 +27,6 @@ class RewardEvaluationError(BackendError):
     """
 
 
-
 def _first_raising_sample(skill: Skill, W: np.ndarray) -> tuple[int, BaseException] | None:
     """Evaluate samples one by one; the first that raises, or None."""
     if W.shape[0] < 2:

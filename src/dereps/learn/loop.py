@@ -33,7 +33,7 @@ from dereps.errors import (
 from dereps.learn.build import build_skill, demos_digest
 from dereps.learn.config import LearnConfig
 from dereps.learn.evaluate import Evaluator, describe_error
-from dereps.learn.result import LearnResult, history_header
+from dereps.learn.result import LearnResult, history_columns
 from dereps.learn.resume import load_resume_state
 from dereps.learn.rundir import (
     check_out_dir,
@@ -122,7 +122,6 @@ def learn(
                       figures=figures, t_start=t_start, stack=stack)
 
 
-
 def _learn(
     config: LearnConfig,
     out: Path | None,
@@ -173,7 +172,7 @@ def _learn(
     evaluate = Evaluator(skill, checkpointed=out is not None)
     rng = np.random.default_rng(config.seed)
     search_rng = np.random.default_rng(rng.integers(2**63))
-    header = history_header(task)
+    header = history_columns(task)
     rows: list[list[float]] = []
     first_success: int | None = None
     max_kl = 0.0
@@ -312,7 +311,6 @@ def _learn(
         write_outputs(out, config, skill, demo_promp, demos_used, search, header, rows, result,
                        figures)
     return result
-
 
 
 class _Progress:

@@ -1,5 +1,4 @@
-"""What a learning run achieved: the record of ``summary.json`` and the history columns.
-"""
+"""What a learning run achieved: the record of ``summary.json`` and the history columns."""
 
 from __future__ import annotations
 
@@ -10,7 +9,7 @@ from dereps import history
 from dereps.tasks.reward import metric_names
 from dereps.tasks.spec import TaskSpec
 
-__all__ = ["LearnResult", "HISTORY_BASE", "history_fields", "history_header"]
+__all__ = ["LearnResult", "HISTORY_BASE", "history_fields", "history_columns"]
 
 
 @dataclass(frozen=True)
@@ -77,12 +76,13 @@ class LearnResult:
         return d
 
 
+#: The fixed columns of a run's ``history.csv`` (the task's metrics follow).
 HISTORY_BASE = history.base_columns(history.SEARCH_COLUMNS)
 
 
-def history_header(task: TaskSpec) -> list[str]:
+def history_columns(task: TaskSpec) -> list[str]:
+    """Header of ``history.csv`` for ``task``: :data:`HISTORY_BASE`, then the task's metrics."""
     return history.header(history.SEARCH_COLUMNS, metric_names(task))
-
 
 
 def history_fields() -> tuple[str, ...]:

@@ -1,5 +1,4 @@
-"""Resuming a run: its checkpoint, checked field by field against the run's configuration.
-"""
+"""Resuming a run: its checkpoint, checked field by field against the run's configuration."""
 
 from __future__ import annotations
 

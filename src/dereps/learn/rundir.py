@@ -137,7 +137,6 @@ def interrupts_deferred() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
-
 def write_outputs(out: Path, config: LearnConfig, skill: Skill, demo_promp: ProMP,
                    demos: Sequence[Demonstration], search: Optimizer, header: list[str],
                    rows: list[list[float]], result: LearnResult, figures: bool) -> None:
