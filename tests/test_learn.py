@@ -35,6 +35,7 @@ from dereps.learn import (
     config_for_method,
     learn,
 )
+from dereps.learn.config import OPTIONS
 from dereps.search import REPS
 from dereps.skill import Skill
 from dereps.tasks.spec import builtin_tasks
@@ -186,6 +187,58 @@ def test_config_json_round_trip_ignores_unknown_keys_and_validates() -> None:
     assert LearnConfig.from_json({**data, "from_a_later_version": 1}) == c
     with pytest.raises(ConfigError, match=r"must be in \(0, log K\)"):
         LearnConfig.from_json({**data, "kl_bound": -1.0})
+
+
+#: ``summary.json``'s ``config`` as dereps wrote it before LearnConfig composed the search
+#: configs (the checkpoints' meta holds the same table): it must still load, in this order.
+WRITTEN_CONFIG = {
+    "task": "assembly", "backend": "kinematic", "optimizer": "reps", "seed": 0, "max_updates": 5,
+    "rollouts": 100, "kl_bound": 0.5, "revisit": True, "expand": True, "buffer": True, "lfd": True,
+    "n_basis": 30, "demos": None, "n_demos": None, "stop_at_threshold": True,
+    "expansion_factor": 1.3, "expansion_threshold": 0.25, "expansion_window": 3, "buffer_mix": 0.2,
+    "buffer_capacity": 30, "buffer_decay": 0.9, "revisit_mode": "mean", "cov_floor": 0.0001,
+    "threads": None,
+}
+
+
+def test_a_config_written_before_loads_and_is_written_back_the_same() -> None:
+    c = LearnConfig.from_json(WRITTEN_CONFIG)
+    assert list(c.to_json().items()) == list(WRITTEN_CONFIG.items())
+    assert c == LearnConfig(**WRITTEN_CONFIG)
+
+
+def test_the_config_composes_the_search_configs() -> None:
+    c = cfg(kl_bound=0.8, rollouts=20, cov_floor=1e-3, revisit_mode="policy", expansion_factor=1.5,
+            expansion_threshold=0.1, expansion_window=4, buffer_mix=0.3, buffer_capacity=7,
+            buffer_decay=0.5)
+    assert (c.search.kl_bound, c.search.n_rollouts, c.search.cov_floor, c.search.revisit_mode) == \
+        (0.8, 20, 1e-3, "policy")
+    assert (c.expansion.factor, c.expansion.threshold, c.expansion.window) == (1.5, 0.1, 4)
+    assert (c.buffering.mix, c.buffering.capacity, c.buffering.decay) == (0.3, 7, 0.5)
+    assert c.search.expand == c.expansion and c.search.buffer == c.buffering
+    rc = c.reps_config(reward_reference=1.0)
+    assert rc.expand is not None and rc.expand.reference == 1.0 and rc.buffer == c.buffering
+    off = cfg(expand=False, buffer=False, expansion_factor=1.5)
+    assert off.search.expand is None and off.reps_config(1.0).expand is None and off.search.buffer is None
+    assert (off.expand, off.buffer, off.expansion.factor) == (False, False, 1.5)  # recorded all the same
+    changed = dataclasses.replace(c, kl_bound=0.6)  # the composed configs follow the options
+    assert changed.search.kl_bound == 0.6 and changed.expansion == c.expansion and changed == cfg(
+        **{**c.to_json(), "kl_bound": 0.6})
+    assert [f.name for f in dataclasses.fields(LearnConfig) if f.init] == list(OPTIONS)
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    (dict(expansion_factor=2.5), r"expansion factor must be in \[1, 2\], got 2.5"),
+    (dict(expand=False, expansion_window=0), r"expansion window must be an integer >= 1, got 0"),
+    (dict(buffer_mix=1.5), r"buffer mix \(beta\) must be in \[0, 1\], got 1.5"),
+    (dict(buffer=False, buffer_decay=0.0), r"buffer decay must be in \(0, 1\], got 0.0"),
+    (dict(cov_floor=-1.0), r"cov_floor must be >= 0, got -1.0"),
+    (dict(revisit_mode="all"), r"unknown revisit_mode 'all'"),
+])
+def test_search_options_are_range_checked_by_their_config_also_when_off(kw, match) -> None:
+    """A recorded option is a valid one: the search config that holds it checks it, mechanism on or off."""
+    with pytest.raises(ConfigError, match=match):
+        cfg(**kw)
 
 
 # ------------------------------------------------------- the task's defaults

@@ -8,7 +8,7 @@ combinations of optimiser and search mechanisms the paper compares.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -22,7 +22,7 @@ from dereps.limits import check_counts
 from dereps.search import REPS, BufferConfig, ExpandedSearch, Gaussian, Optimizer, REPSConfig
 from dereps.tasks.spec import load_task
 
-__all__ = ["LearnConfig", "METHODS", "SWITCHES", "OPTIMIZERS", "config_for_method"]
+__all__ = ["LearnConfig", "METHODS", "SWITCHES", "OPTIMIZERS", "OPTIONS", "config_for_method"]
 
 
 #: Optimisers of the weight vector (``"condition"``: none, learning from demonstration only).
@@ -45,6 +45,83 @@ METHODS: dict[str, tuple[str, bool, bool, bool, bool]] = {
 
 #: The keys of :data:`METHODS`' tuples after the optimiser: the mechanism switches.
 SWITCHES = ("revisit", "expand", "buffer", "lfd")
+
+
+#: The options of a :class:`LearnConfig`, as its constructor takes them and
+#: :meth:`LearnConfig.to_json` writes them (this order: ``summary.json``, checkpoints).
+OPTIONS = ("task", "backend", "optimizer", "seed", "max_updates", "rollouts", "kl_bound", "revisit",
+           "expand", "buffer", "lfd", "n_basis", "demos", "n_demos", "stop_at_threshold",
+           "expansion_factor", "expansion_threshold", "expansion_window", "buffer_mix",
+           "buffer_capacity", "buffer_decay", "revisit_mode", "cov_floor", "threads")
+
+_INTS = ("seed", "max_updates", "rollouts", "n_basis", "n_demos", "threads", "expansion_window",
+         "buffer_capacity")
+_FLOATS = ("kl_bound", "expansion_factor", "expansion_threshold", "buffer_mix", "buffer_decay",
+           "cov_floor")
+_BOOLS = ("revisit", "expand", "buffer", "lfd", "stop_at_threshold")
+
+
+def _checked_options(v: dict[str, Any]) -> dict[str, Any]:
+    """The options of a run type-checked and as plain Python values; the run's own ranges checked.
+
+    The values come from the command line, a task file's ``[learn]`` or a
+    JSON file, so their types are checked here (numpy scalars become
+    JSON-able ``int``/``float``/``bool``); the ranges of the search's
+    options are checked by the search configs that hold them.
+    """
+    from dereps.sim.backend import BACKENDS
+
+    v = dict(v)
+    for name in _INTS:
+        x = v[name]
+        if x is None and name in ("n_demos", "threads"):
+            continue
+        if isinstance(x, bool) or not isinstance(x, (int, np.integer)):
+            raise ConfigError(f"{name} must be an integer, got {x!r}")
+    for name in _FLOATS:
+        x = v[name]
+        if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
+            raise ConfigError(f"{name} must be a number, got {x!r}")
+    for name in _BOOLS:
+        if not isinstance(v[name], (bool, np.bool_)):
+            raise ConfigError(f"{name} must be true or false, got {v[name]!r}")
+        v[name] = bool(v[name])
+    for name in ("backend", "optimizer", "revisit_mode", "demos"):
+        x = v[name]
+        if not isinstance(x, str) and not (name == "demos" and x is None):
+            raise ConfigError(f"{name} must be a string, got {x!r}")
+    if not isinstance(v["task"], str) or not v["task"]:
+        raise ConfigError(f"task must be a task name or a TOML path, got {v['task']!r}")
+    if v["seed"] < 0:
+        raise ConfigError(f"seed must be >= 0, got {v['seed']}")
+    if v["threads"] is not None and v["threads"] < 1:
+        raise ConfigError(f"threads must be >= 1, got {v['threads']}")
+    for name in _INTS:
+        if v[name] is not None:
+            v[name] = int(v[name])
+    for name in _FLOATS:
+        v[name] = float(v[name])
+    if v["backend"] not in BACKENDS:
+        raise UnknownNameError("backend", v["backend"], BACKENDS)
+    if v["optimizer"] not in OPTIMIZERS:
+        raise UnknownNameError("optimizer", v["optimizer"], OPTIMIZERS)
+    if v["optimizer"] != "reps" and (v["revisit"] or v["expand"] or v["buffer"]):
+        raise ConfigError(
+            f"the search mechanisms belong to REPS; turn them off for optimizer {v['optimizer']!r}"
+        )
+    if v["optimizer"] == "condition" and not v["lfd"]:
+        raise ConfigError("optimizer 'condition' conditions the demonstrations' ProMP; "
+                          "it needs lfd on")
+    if v["max_updates"] < 1:
+        raise ConfigError(f"max_updates must be an integer >= 1, got {v['max_updates']}")
+    if v["rollouts"] < 2:  # before check_counts; the message names the option (REPSConfig: n_rollouts)
+        raise ConfigError(f"rollouts (K) must be an integer >= 2, got {v['rollouts']}")
+    if v["n_basis"] < 2:
+        raise ConfigError(f"n_basis (basis functions per DoF) must be an integer >= 2, got {v['n_basis']}")
+    if v["n_demos"] is not None and v["n_demos"] < 2:
+        raise ConfigError(f"n_demos must be >= 2, got {v['n_demos']}")
+    check_counts(rollouts=v["rollouts"], n_basis=v["n_basis"], n_demos=v["n_demos"])
+    return v
 
 
 @dataclass(frozen=True)
@@ -99,6 +176,23 @@ class LearnConfig:
     threads : int or None
         Physics threads of the MuJoCo backend (None: all cores).  Does not
         change any number, only the speed.
+
+    Attributes
+    ----------
+    search : REPSConfig
+        The search the options make: ``kl_bound``, ``rollouts``,
+        ``cov_floor``, ``revisit``, ``revisit_mode``, with :attr:`expansion`
+        and :attr:`buffering` where ``expand``/``buffer`` are on (the
+        expansion's ``reference`` is 0 here; :meth:`reps_config` sets the task's).
+    expansion : ExpandedSearch
+        ``expansion_factor``, ``expansion_threshold``, ``expansion_window``
+        (built, so checked, when ``expand`` is off too: the run records them).
+    buffering : BufferConfig
+        ``buffer_mix``, ``buffer_capacity``, ``buffer_decay`` (likewise).
+
+    The options are the fields (keywords, ``dataclasses.replace``, the
+    ``summary.json`` format); this class checks their types and its own
+    ranges, and the search configs it composes check theirs, once.
     """
 
     task: str = "assembly"
@@ -106,8 +200,8 @@ class LearnConfig:
     optimizer: str = "reps"
     seed: int = 0
     max_updates: int = 300
-    rollouts: int = 100
-    kl_bound: float = 0.5
+    rollouts: int = REPSConfig.n_rollouts
+    kl_bound: float = REPSConfig.kl_bound
     revisit: bool = True
     expand: bool = True
     buffer: bool = True
@@ -116,92 +210,43 @@ class LearnConfig:
     demos: str | None = None
     n_demos: int | None = None
     stop_at_threshold: bool = True
-    expansion_factor: float = 1.3
-    expansion_threshold: float = 0.25
-    expansion_window: int = 3
-    buffer_mix: float = 0.2
-    buffer_capacity: int = 30
-    buffer_decay: float = 0.9
-    revisit_mode: str = "mean"
-    cov_floor: float = 1e-4
+    expansion_factor: float = ExpandedSearch.factor
+    expansion_threshold: float = ExpandedSearch.threshold
+    expansion_window: int = ExpandedSearch.window
+    buffer_mix: float = BufferConfig.mix
+    buffer_capacity: int = BufferConfig.capacity
+    buffer_decay: float = BufferConfig.decay
+    revisit_mode: str = REPSConfig.revisit_mode
+    cov_floor: float = REPSConfig.cov_floor
     threads: int | None = None
+    search: REPSConfig = field(init=False, repr=False, compare=False)
+    expansion: ExpandedSearch = field(init=False, repr=False, compare=False)
+    buffering: BufferConfig = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        from dereps.sim.backend import BACKENDS
-
-        for name in ("seed", "max_updates", "rollouts", "n_basis", "n_demos", "threads",
-                     "expansion_window", "buffer_capacity"):
-            v = getattr(self, name)
-            if v is None and name in ("n_demos", "threads"):
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-                raise ConfigError(f"{name} must be an integer, got {v!r}")
-        for name in ("kl_bound", "expansion_factor", "expansion_threshold", "buffer_mix",
-                     "buffer_decay", "cov_floor"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-                raise ConfigError(f"{name} must be a number, got {v!r}")
-        for name in ("revisit", "expand", "buffer", "lfd", "stop_at_threshold"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
-            object.__setattr__(self, name, bool(getattr(self, name)))
-        for name in ("backend", "optimizer", "revisit_mode", "demos"):
-            v = getattr(self, name)
-            if not isinstance(v, str) and not (name == "demos" and v is None):
-                raise ConfigError(f"{name} must be a string, got {v!r}")
-        if not isinstance(self.task, str) or not self.task:
-            raise ConfigError(f"task must be a task name or a TOML path, got {self.task!r}")
-        if self.seed < 0:
-            raise ConfigError(f"seed must be >= 0, got {self.seed}")
-        if self.threads is not None and self.threads < 1:
-            raise ConfigError(f"threads must be >= 1, got {self.threads}")
-        for name in ("seed", "max_updates", "rollouts", "n_basis", "n_demos", "threads",
-                     "expansion_window", "buffer_capacity"):  # numpy scalars -> JSON-able
-            v = getattr(self, name)
-            if v is not None:
-                object.__setattr__(self, name, int(v))
-        for name in ("kl_bound", "expansion_factor", "expansion_threshold", "buffer_mix",
-                     "buffer_decay", "cov_floor"):
-            object.__setattr__(self, name, float(getattr(self, name)))
-        if self.backend not in BACKENDS:
-            raise UnknownNameError("backend", self.backend, BACKENDS)
-        if self.optimizer not in OPTIMIZERS:
-            raise UnknownNameError("optimizer", self.optimizer, OPTIMIZERS)
-        if self.optimizer != "reps" and (self.revisit or self.expand or self.buffer):
-            raise ConfigError(
-                f"the search mechanisms belong to REPS; turn them off for optimizer {self.optimizer!r}"
-            )
-        if self.optimizer == "condition" and not self.lfd:
-            raise ConfigError("optimizer 'condition' conditions the demonstrations' ProMP; "
-                              "it needs lfd on")
-        if self.max_updates < 1:
-            raise ConfigError(f"max_updates must be an integer >= 1, got {self.max_updates}")
-        if self.rollouts < 2:
-            raise ConfigError(f"rollouts (K) must be an integer >= 2, got {self.rollouts}")
-        if self.n_basis < 2:
-            raise ConfigError(f"n_basis (basis functions per DoF) must be an integer >= 2, got {self.n_basis}")
-        if self.n_demos is not None and self.n_demos < 2:
-            raise ConfigError(f"n_demos must be >= 2, got {self.n_demos}")
-        check_counts(rollouts=self.rollouts, n_basis=self.n_basis, n_demos=self.n_demos)
-        self.reps_config()  # validates K, epsilon and the mechanism parameters
+        v = _checked_options({name: getattr(self, name) for name in OPTIONS})
+        for name in OPTIONS:  # plain int/float/bool (JSON-able)
+            object.__setattr__(self, name, v[name])
+        expansion = ExpandedSearch(self.expansion_factor, self.expansion_threshold, self.expansion_window)
+        buffering = BufferConfig(self.buffer_mix, self.buffer_capacity, decay=self.buffer_decay)
+        object.__setattr__(self, "expansion", expansion)
+        object.__setattr__(self, "buffering", buffering)
+        object.__setattr__(self, "search", REPSConfig(
+            kl_bound=self.kl_bound, n_rollouts=self.rollouts, cov_floor=self.cov_floor,
+            revisit=self.revisit, revisit_mode=self.revisit_mode,
+            expand=expansion if self.expand else None, buffer=buffering if self.buffer else None,
+        ))
 
     def reps_config(self, reward_reference: float = 0.0) -> REPSConfig:
-        """The :class:`REPSConfig` of this run.
+        """The :class:`REPSConfig` of this run: :attr:`search` with the task's reward reference.
 
         ``reward_reference`` is the task's best possible reward
         (:attr:`TaskSpec.reward_supremum`), the reference of expanded
         search's stall test.
         """
-        return REPSConfig(
-            kl_bound=self.kl_bound,
-            n_rollouts=self.rollouts,
-            cov_floor=self.cov_floor,
-            revisit=self.revisit,
-            revisit_mode=self.revisit_mode,
-            expand=ExpandedSearch(self.expansion_factor, self.expansion_threshold,
-                                  self.expansion_window, reward_reference) if self.expand else None,
-            buffer=BufferConfig(self.buffer_mix, self.buffer_capacity, decay=self.buffer_decay) if self.buffer else None,
-        )
+        expand = self.search.expand
+        return replace(self.search, expand=None if expand is None else replace(
+            expand, reference=reward_reference))
 
     def make_optimizer(self, prior: Gaussian, demo_weights: np.ndarray | None,
                        reward_reference: float = 0.0) -> Optimizer:
@@ -228,7 +273,8 @@ class LearnConfig:
         return "custom"
 
     def to_json(self) -> dict[str, Any]:
-        return asdict(self)
+        """The flat options (the format of ``summary.json``'s ``config`` and of the checkpoints)."""
+        return {name: getattr(self, name) for name in OPTIONS}
 
     @classmethod
     def for_task(cls, task: str = "assembly", method: str | None = None, **overrides: Any) -> LearnConfig:
@@ -278,13 +324,12 @@ class LearnConfig:
     def from_json(cls, data: Mapping[str, Any]) -> LearnConfig:
         """The config :meth:`to_json` wrote (a run's ``summary.json`` or checkpoint meta).
 
-        Keys that are not fields (written by another version) are ignored;
+        Keys that are not options (written by another version) are ignored;
         the values are validated as in the constructor.
         """
         if not isinstance(data, Mapping):
             raise ConfigError(f"a run's config must be a table of options, got {type(data).__name__}")
-        names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in data.items() if k in names})
+        return cls(**{k: v for k, v in data.items() if k in OPTIONS})
 
 
 def config_for_method(method: str, **overrides: Any) -> LearnConfig:
