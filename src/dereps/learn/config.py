@@ -1,0 +1,341 @@
+"""The configuration of a learning run and the table of methods.
+
+A :class:`LearnConfig` holds everything that determines a run (the same
+config and seed give the same numbers); :data:`METHODS` names the
+combinations of optimiser and search mechanisms the paper compares.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from dereps.errors import (
+    ConfigError,
+    TaskFileError,
+    UnknownNameError,
+)
+from dereps.limits import check_counts
+from dereps.search import REPS, BufferConfig, ExpandedSearch, Gaussian, Optimizer, REPSConfig
+from dereps.tasks.spec import load_task
+
+__all__ = ["LearnConfig", "METHODS", "SWITCHES", "OPTIMIZERS", "OPTIONS", "config_for_method"]
+
+
+#: Optimisers of the weight vector (``"condition"``: none, learning from demonstration only).
+OPTIMIZERS = ("reps", "cmaes", "prompt", "condition")
+
+#: Methods by name: (optimizer, revisit, expand, buffer, lfd).
+METHODS: dict[str, tuple[str, bool, bool, bool, bool]] = {
+    "dereps": ("reps", True, True, True, True),
+    "reps": ("reps", False, False, False, True),
+    "reps+revisit": ("reps", True, False, False, True),
+    "reps+expand": ("reps", False, True, False, True),
+    "reps+buffer": ("reps", False, False, True, True),
+    "dereps-nolfd": ("reps", True, True, True, False),
+    "reps-nolfd": ("reps", False, False, False, False),
+    "cmaes": ("cmaes", False, False, False, True),
+    "prompt": ("prompt", False, False, False, True),
+    "reps+revisit+buffer": ("reps", True, False, True, True),
+    "promp-condition": ("condition", False, False, False, True),
+}
+
+#: The keys of :data:`METHODS`' tuples after the optimiser: the mechanism switches.
+SWITCHES = ("revisit", "expand", "buffer", "lfd")
+
+
+#: The options of a :class:`LearnConfig`, as its constructor takes them and
+#: :meth:`LearnConfig.to_json` writes them (this order: ``summary.json``, checkpoints).
+OPTIONS = ("task", "backend", "optimizer", "seed", "max_updates", "rollouts", "kl_bound", "revisit",
+           "expand", "buffer", "lfd", "n_basis", "demos", "n_demos", "stop_at_threshold",
+           "expansion_factor", "expansion_threshold", "expansion_window", "buffer_mix",
+           "buffer_capacity", "buffer_decay", "revisit_mode", "cov_floor", "threads")
+
+_INTS = ("seed", "max_updates", "rollouts", "n_basis", "n_demos", "threads", "expansion_window",
+         "buffer_capacity")
+_FLOATS = ("kl_bound", "expansion_factor", "expansion_threshold", "buffer_mix", "buffer_decay",
+           "cov_floor")
+_BOOLS = ("revisit", "expand", "buffer", "lfd", "stop_at_threshold")
+
+
+def _checked_options(v: dict[str, Any]) -> dict[str, Any]:
+    """The options of a run type-checked and as plain Python values; the run's own ranges checked.
+
+    The values come from the command line, a task file's ``[learn]`` or a
+    JSON file, so their types are checked here (numpy scalars become
+    JSON-able ``int``/``float``/``bool``); the ranges of the search's
+    options are checked by the search configs that hold them.
+    """
+    from dereps.sim.backend import BACKENDS
+
+    v = dict(v)
+    for name in _INTS:
+        x = v[name]
+        if x is None and name in ("n_demos", "threads"):
+            continue
+        if isinstance(x, bool) or not isinstance(x, (int, np.integer)):
+            raise ConfigError(f"{name} must be an integer, got {x!r}")
+    for name in _FLOATS:
+        x = v[name]
+        if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
+            raise ConfigError(f"{name} must be a number, got {x!r}")
+    for name in _BOOLS:
+        if not isinstance(v[name], (bool, np.bool_)):
+            raise ConfigError(f"{name} must be true or false, got {v[name]!r}")
+        v[name] = bool(v[name])
+    for name in ("backend", "optimizer", "revisit_mode", "demos"):
+        x = v[name]
+        if not isinstance(x, str) and not (name == "demos" and x is None):
+            raise ConfigError(f"{name} must be a string, got {x!r}")
+    if not isinstance(v["task"], str) or not v["task"]:
+        raise ConfigError(f"task must be a task name or a TOML path, got {v['task']!r}")
+    if v["seed"] < 0:
+        raise ConfigError(f"seed must be >= 0, got {v['seed']}")
+    if v["threads"] is not None and v["threads"] < 1:
+        raise ConfigError(f"threads must be >= 1, got {v['threads']}")
+    for name in _INTS:
+        if v[name] is not None:
+            v[name] = int(v[name])
+    for name in _FLOATS:
+        v[name] = float(v[name])
+    if v["backend"] not in BACKENDS:
+        raise UnknownNameError("backend", v["backend"], BACKENDS)
+    if v["optimizer"] not in OPTIMIZERS:
+        raise UnknownNameError("optimizer", v["optimizer"], OPTIMIZERS)
+    if v["optimizer"] != "reps" and (v["revisit"] or v["expand"] or v["buffer"]):
+        raise ConfigError(
+            f"the search mechanisms belong to REPS; turn them off for optimizer {v['optimizer']!r}"
+        )
+    if v["optimizer"] == "condition" and not v["lfd"]:
+        raise ConfigError("optimizer 'condition' conditions the demonstrations' ProMP; "
+                          "it needs lfd on")
+    if v["max_updates"] < 1:
+        raise ConfigError(f"max_updates must be an integer >= 1, got {v['max_updates']}")
+    if v["rollouts"] < 2:  # before check_counts; the message names the option (REPSConfig: n_rollouts)
+        raise ConfigError(f"rollouts (K) must be an integer >= 2, got {v['rollouts']}")
+    if v["n_basis"] < 2:
+        raise ConfigError(f"n_basis (basis functions per DoF) must be an integer >= 2, got {v['n_basis']}")
+    if v["n_demos"] is not None and v["n_demos"] < 2:
+        raise ConfigError(f"n_demos must be >= 2, got {v['n_demos']}")
+    check_counts(rollouts=v["rollouts"], n_basis=v["n_basis"], n_demos=v["n_demos"])
+    return v
+
+
+@dataclass(frozen=True)
+class LearnConfig:
+    """Everything that determines a learning run (same config + seed -> same numbers).
+
+    Parameters
+    ----------
+    task : str
+        Built-in task name or path of a TOML task file.
+    backend : str
+        ``"mujoco"`` or ``"kinematic"``.
+    optimizer : str
+        ``"reps"`` (the paper's method, with the mechanisms below),
+        ``"cmaes"`` or ``"prompt"`` (baselines; the mechanisms must be off),
+        or ``"condition"``: learning from demonstration only, the
+        demonstrations' ProMP conditioned on the task's targets
+        (:func:`dereps.skill.condition_on_task`), executed once and never
+        updated (``max_updates`` does not apply; ``lfd`` must be on).
+    seed : int
+        Seeds every random draw of the run (demonstrator and search).
+    max_updates : int
+        At most this many policy updates (paper: 300), >= 1.
+    rollouts : int
+        ``K`` samples per update (paper: 100), >= 2.
+    kl_bound : float
+        ``epsilon`` (paper: 0.5), in ``(0, log K)``.
+    revisit, expand, buffer : bool
+        The three search mechanisms (Eqs. 30-32).
+    lfd : bool
+        Initialise from the demonstrations' ProMP (True) or from a broad
+        Gaussian around the rig's initial pose (False, Fig. 6).
+    n_basis : int
+        Basis functions per DoF (paper: 30).
+    demos : str or None
+        Demonstration file (npz, csv directory, hdf5); None: the task's
+        synthetic demonstrator.
+    n_demos : int or None
+        Synthetic demonstrations (default: the task's, paper: 30).
+    stop_at_threshold : bool
+        Stop at the first update whose mean meets the task's thresholds
+        (the paper's termination condition).
+    expansion_factor, expansion_threshold, expansion_window : float, float, int
+        Expanded search (Eq. 31).
+    buffer_mix, buffer_capacity, buffer_decay : float, int, float
+        Experience buffer (Eq. 32); ``beta`` of update ``l`` is
+        ``buffer_mix * buffer_decay**l`` (see :class:`~dereps.search.BufferConfig`).
+    revisit_mode : {"mean", "policy"}
+        What a rejected update reverts (see :class:`~dereps.search.REPSConfig`).
+    cov_floor : float
+        Covariance floor relative to the prior's diagonal.
+    threads : int or None
+        Physics threads of the MuJoCo backend (None: all cores).  Does not
+        change any number, only the speed.
+
+    Attributes
+    ----------
+    search : REPSConfig
+        The search the options make: ``kl_bound``, ``rollouts``,
+        ``cov_floor``, ``revisit``, ``revisit_mode``, with :attr:`expansion`
+        and :attr:`buffering` where ``expand``/``buffer`` are on (the
+        expansion's ``reference`` is 0 here; :meth:`reps_config` sets the task's).
+    expansion : ExpandedSearch
+        ``expansion_factor``, ``expansion_threshold``, ``expansion_window``
+        (built, so checked, when ``expand`` is off too: the run records them).
+    buffering : BufferConfig
+        ``buffer_mix``, ``buffer_capacity``, ``buffer_decay`` (likewise).
+
+    The options are the fields (keywords, ``dataclasses.replace``, the
+    ``summary.json`` format); this class checks their types and its own
+    ranges, and the search configs it composes check theirs, once.
+    """
+
+    task: str = "assembly"
+    backend: str = "mujoco"
+    optimizer: str = "reps"
+    seed: int = 0
+    max_updates: int = 300
+    rollouts: int = REPSConfig.n_rollouts
+    kl_bound: float = REPSConfig.kl_bound
+    revisit: bool = True
+    expand: bool = True
+    buffer: bool = True
+    lfd: bool = True
+    n_basis: int = 30
+    demos: str | None = None
+    n_demos: int | None = None
+    stop_at_threshold: bool = True
+    expansion_factor: float = ExpandedSearch.factor
+    expansion_threshold: float = ExpandedSearch.threshold
+    expansion_window: int = ExpandedSearch.window
+    buffer_mix: float = BufferConfig.mix
+    buffer_capacity: int = BufferConfig.capacity
+    buffer_decay: float = BufferConfig.decay
+    revisit_mode: str = REPSConfig.revisit_mode
+    cov_floor: float = REPSConfig.cov_floor
+    threads: int | None = None
+    search: REPSConfig = field(init=False, repr=False, compare=False)
+    expansion: ExpandedSearch = field(init=False, repr=False, compare=False)
+    buffering: BufferConfig = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        v = _checked_options({name: getattr(self, name) for name in OPTIONS})
+        for name in OPTIONS:  # plain int/float/bool (JSON-able)
+            object.__setattr__(self, name, v[name])
+        expansion = ExpandedSearch(self.expansion_factor, self.expansion_threshold, self.expansion_window)
+        buffering = BufferConfig(self.buffer_mix, self.buffer_capacity, decay=self.buffer_decay)
+        object.__setattr__(self, "expansion", expansion)
+        object.__setattr__(self, "buffering", buffering)
+        object.__setattr__(self, "search", REPSConfig(
+            kl_bound=self.kl_bound, n_rollouts=self.rollouts, cov_floor=self.cov_floor,
+            revisit=self.revisit, revisit_mode=self.revisit_mode,
+            expand=expansion if self.expand else None, buffer=buffering if self.buffer else None,
+        ))
+
+    def reps_config(self, reward_reference: float = 0.0) -> REPSConfig:
+        """The :class:`REPSConfig` of this run: :attr:`search` with the task's reward reference.
+
+        ``reward_reference`` is the task's best possible reward
+        (:attr:`TaskSpec.reward_supremum`), the reference of expanded
+        search's stall test.
+        """
+        expand = self.search.expand
+        return replace(self.search, expand=None if expand is None else replace(
+            expand, reference=reward_reference))
+
+    def make_optimizer(self, prior: Gaussian, demo_weights: np.ndarray | None,
+                       reward_reference: float = 0.0) -> Optimizer:
+        """The optimiser of this run, started at ``prior`` (``reward_reference``: see :meth:`reps_config`)."""
+        if self.optimizer == "cmaes":
+            from dereps.search.cmaes import CMAES, CMAESConfig
+
+            return CMAES(prior, CMAESConfig(n_rollouts=self.rollouts))
+        if self.optimizer == "prompt":
+            from dereps.search.prompt import PROMPT, PROMPTConfig
+
+            return PROMPT(prior, PROMPTConfig(n_rollouts=self.rollouts))
+        # "condition" holds its distribution in a REPS that is never updated
+        return REPS(prior, self.reps_config(reward_reference),
+                    demo_weights=demo_weights if self.lfd else None)
+
+    @property
+    def method(self) -> str:
+        """Name of the method (see :data:`METHODS`), or ``"custom"``."""
+        key = (self.optimizer, self.revisit, self.expand, self.buffer, self.lfd)
+        for name, v in METHODS.items():
+            if v == key:
+                return name
+        return "custom"
+
+    def to_json(self) -> dict[str, Any]:
+        """The flat options (the format of ``summary.json``'s ``config`` and of the checkpoints)."""
+        return {name: getattr(self, name) for name in OPTIONS}
+
+    @classmethod
+    def for_task(cls, task: str = "assembly", method: str | None = None, **overrides: Any) -> LearnConfig:
+        """The config of a run on ``task`` with the task's own learner defaults.
+
+        A task file's ``[learn]`` table (:data:`dereps.tasks.spec.LEARN_KEYS`)
+        says how that task is learned (``method``, ``kl_bound``,
+        ``max_updates``, mechanism switches, ...).  Precedence, highest first:
+        ``overrides`` that are not None (the command line), the mechanism
+        switches of ``method`` (an explicit method replaces the task's choice
+        of mechanisms, not its other defaults), the task's ``[learn]``, the
+        field defaults of this class.
+
+        Raises
+        ------
+        UnknownNameError
+            ``method`` (or the task's ``learn.method``) is not in :data:`METHODS`.
+        TaskFileError
+            A ``[learn]`` value is out of range (the message names the key).
+        """
+        spec = load_task(task)
+        table = dict(spec.learn)
+        task_method = table.pop("method", None)
+
+        def switches(name: str) -> dict[str, Any]:
+            if name not in METHODS:
+                raise UnknownNameError("method", name, METHODS)
+            optimizer, *mech = METHODS[name]
+            return {"optimizer": optimizer, **dict(zip(SWITCHES, mech, strict=True))}
+
+        values: dict[str, Any] = {}
+        if method is None:
+            if task_method is not None:
+                values.update(switches(task_method))
+            values.update(table)
+        else:
+            values.update({k: v for k, v in table.items() if k not in SWITCHES})
+            values.update(switches(method))
+        try:
+            cls(task=task, **values)
+        except ConfigError as exc:
+            raise TaskFileError(f"{task}: [learn]: {exc}") from None
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(task=task, **values)
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> LearnConfig:
+        """The config :meth:`to_json` wrote (a run's ``summary.json`` or checkpoint meta).
+
+        Keys that are not options (written by another version) are ignored;
+        the values are validated as in the constructor.
+        """
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"a run's config must be a table of options, got {type(data).__name__}")
+        return cls(**{k: v for k, v in data.items() if k in OPTIONS})
+
+
+def config_for_method(method: str, **overrides: Any) -> LearnConfig:
+    """A :class:`LearnConfig` for a REPS variant of :data:`METHODS`."""
+    if method not in METHODS:
+        raise UnknownNameError("method", method, METHODS)
+    optimizer, revisit, expand, buffer, lfd = METHODS[method]
+    return LearnConfig(optimizer=optimizer, revisit=revisit, expand=expand, buffer=buffer,
+                       lfd=lfd, **overrides)
