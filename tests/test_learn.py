@@ -201,10 +201,37 @@ WRITTEN_CONFIG = {
 }
 
 
+#: Options added since: a config written before them loads with their defaults.
+ADDED_OPTIONS = {"cmaes_sigma0": 1.0, "cmaes_diagonal": True, "prompt_learning_rate": 0.2,
+                 "prompt_sigma0": 1.0}
+
+
 def test_a_config_written_before_loads_and_is_written_back_the_same() -> None:
     c = LearnConfig.from_json(WRITTEN_CONFIG)
-    assert list(c.to_json().items()) == list(WRITTEN_CONFIG.items())
+    assert list(c.to_json().items()) == list({**WRITTEN_CONFIG, **ADDED_OPTIONS}.items())
     assert c == LearnConfig(**WRITTEN_CONFIG)
+
+
+def test_the_baselines_hyperparameters_are_settable_and_checked() -> None:
+    from dereps.search.cmaes import CMAES
+    from dereps.search.gaussian import Gaussian
+    from dereps.search.prompt import PROMPT
+
+    c = cfg(optimizer="cmaes", revisit=False, expand=False, buffer=False, cmaes_sigma0=0.5,
+            cmaes_diagonal=False)
+    bc = c.baseline_config()
+    assert (bc.sigma0, bc.diagonal, bc.n_rollouts) == (0.5, False, c.rollouts)
+    prior = Gaussian(np.zeros(3), np.eye(3))
+    assert isinstance(c.make_optimizer(prior, None), CMAES)
+    p = cfg(optimizer="prompt", revisit=False, expand=False, buffer=False, prompt_learning_rate=0.05,
+            prompt_sigma0=2.0)
+    assert (p.baseline_config().learning_rate, p.baseline_config().sigma0) == (0.05, 2.0)
+    assert isinstance(p.make_optimizer(prior, None), PROMPT)
+    assert LearnConfig.from_json(p.to_json()) == p
+    with pytest.raises(ConfigError, match="sigma0 must be finite and > 0"):
+        cfg(optimizer="cmaes", revisit=False, expand=False, buffer=False, cmaes_sigma0=-1.0)
+    with pytest.raises(ConfigError, match="learning_rate must be finite and > 0"):
+        cfg(optimizer="prompt", revisit=False, expand=False, buffer=False, prompt_learning_rate=0.0)
 
 
 def test_the_config_composes_the_search_configs() -> None:

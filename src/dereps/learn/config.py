@@ -52,13 +52,14 @@ SWITCHES = ("revisit", "expand", "buffer", "lfd")
 OPTIONS = ("task", "backend", "optimizer", "seed", "max_updates", "rollouts", "kl_bound", "revisit",
            "expand", "buffer", "lfd", "n_basis", "demos", "n_demos", "stop_at_threshold",
            "expansion_factor", "expansion_threshold", "expansion_window", "buffer_mix",
-           "buffer_capacity", "buffer_decay", "revisit_mode", "cov_floor", "threads")
+           "buffer_capacity", "buffer_decay", "revisit_mode", "cov_floor", "threads",
+           "cmaes_sigma0", "cmaes_diagonal", "prompt_learning_rate", "prompt_sigma0")
 
 _INTS = ("seed", "max_updates", "rollouts", "n_basis", "n_demos", "threads", "expansion_window",
          "buffer_capacity")
 _FLOATS = ("kl_bound", "expansion_factor", "expansion_threshold", "buffer_mix", "buffer_decay",
-           "cov_floor")
-_BOOLS = ("revisit", "expand", "buffer", "lfd", "stop_at_threshold")
+           "cov_floor", "cmaes_sigma0", "prompt_learning_rate", "prompt_sigma0")
+_BOOLS = ("revisit", "expand", "buffer", "lfd", "stop_at_threshold", "cmaes_diagonal")
 
 
 def _checked_options(v: dict[str, Any]) -> dict[str, Any]:
@@ -176,6 +177,12 @@ class LearnConfig:
     threads : int or None
         Physics threads of the MuJoCo backend (None: all cores).  Does not
         change any number, only the speed.
+    cmaes_sigma0, cmaes_diagonal : float, bool
+        The CMA-ES baseline's initial step size in the prior-whitened space
+        and its covariance model (:class:`~dereps.search.cmaes.CMAESConfig`).
+    prompt_learning_rate, prompt_sigma0 : float
+        The PROMPT baseline's learning rate and exploration scale
+        (:class:`~dereps.search.prompt.PROMPTConfig`).
 
     Attributes
     ----------
@@ -219,6 +226,10 @@ class LearnConfig:
     revisit_mode: str = REPSConfig.revisit_mode
     cov_floor: float = REPSConfig.cov_floor
     threads: int | None = None
+    cmaes_sigma0: float = 1.0
+    cmaes_diagonal: bool = True
+    prompt_learning_rate: float = 0.2
+    prompt_sigma0: float = 1.0
     search: REPSConfig = field(init=False, repr=False, compare=False)
     expansion: ExpandedSearch = field(init=False, repr=False, compare=False)
     buffering: BufferConfig = field(init=False, repr=False, compare=False)
@@ -236,6 +247,21 @@ class LearnConfig:
             revisit=self.revisit, revisit_mode=self.revisit_mode,
             expand=expansion if self.expand else None, buffer=buffering if self.buffer else None,
         ))
+        self.baseline_config()  # the baselines' configs check their own ranges
+
+    def baseline_config(self) -> Any:
+        """The CMA-ES or PROMPT config of this run (None for REPS and conditioning)."""
+        if self.optimizer == "cmaes":
+            from dereps.search.cmaes import CMAESConfig
+
+            return CMAESConfig(n_rollouts=self.rollouts, sigma0=self.cmaes_sigma0,
+                               diagonal=self.cmaes_diagonal)
+        if self.optimizer == "prompt":
+            from dereps.search.prompt import PROMPTConfig
+
+            return PROMPTConfig(n_rollouts=self.rollouts, learning_rate=self.prompt_learning_rate,
+                                sigma0=self.prompt_sigma0)
+        return None
 
     def reps_config(self, reward_reference: float = 0.0) -> REPSConfig:
         """The :class:`REPSConfig` of this run: :attr:`search` with the task's reward reference.
@@ -252,13 +278,13 @@ class LearnConfig:
                        reward_reference: float = 0.0) -> Optimizer:
         """The optimiser of this run, started at ``prior`` (``reward_reference``: see :meth:`reps_config`)."""
         if self.optimizer == "cmaes":
-            from dereps.search.cmaes import CMAES, CMAESConfig
+            from dereps.search.cmaes import CMAES
 
-            return CMAES(prior, CMAESConfig(n_rollouts=self.rollouts))
+            return CMAES(prior, self.baseline_config())
         if self.optimizer == "prompt":
-            from dereps.search.prompt import PROMPT, PROMPTConfig
+            from dereps.search.prompt import PROMPT
 
-            return PROMPT(prior, PROMPTConfig(n_rollouts=self.rollouts))
+            return PROMPT(prior, self.baseline_config())
         # "condition" holds its distribution in a REPS that is never updated
         return REPS(prior, self.reps_config(reward_reference),
                     demo_weights=demo_weights if self.lfd else None)

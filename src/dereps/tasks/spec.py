@@ -66,6 +66,8 @@ LEARN_KEYS: dict[str, str] = {
     "stop_at_threshold": "bool", "expansion_factor": "float", "expansion_threshold": "float",
     "expansion_window": "int", "buffer_mix": "float", "buffer_capacity": "int",
     "buffer_decay": "float", "revisit_mode": "str", "cov_floor": "float",
+    "cmaes_sigma0": "float", "cmaes_diagonal": "bool", "prompt_learning_rate": "float",
+    "prompt_sigma0": "float",
 }
 RIG_LAYOUTS = ("dual_panda", "space")
 #: How a recorded demonstration's time maps onto the task's duration (``[demonstrations] timing``).
