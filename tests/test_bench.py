@@ -344,7 +344,7 @@ def test_non_finite_numbers_become_null_and_statistics_survive_them(tmp_path: Pa
     res = aggregate(cfg, {("reps", 0): {**failed[0], "attempts": 2}, ("reps", 1): {**failed[1], "attempts": 2}})
     check_results_schema(res)
     md = results_markdown(res)
-    assert "| reps | 0 % | - | 10 (10-10) |" in md and md.count("- reps seed") == 2
+    assert "| reps | 10, 0.5, 10 | 0 % | - | 10 (10-10) |" in md and md.count("- reps seed") == 2
     json.dumps(strict_json(res), allow_nan=False)
 
 
@@ -361,8 +361,8 @@ def test_aggregate_and_markdown_of_hand_made_runs() -> None:
     assert res["methods"]["reps"]["updates_to_threshold"]["values"] == [100, 50]
     md = results_markdown({**res, "command": "dereps bench --seeds 2"})
     # rollouts first (at the threshold's history row; a failure with all it spent), then updates
-    assert "| dereps | 100 % | 67 (62-72) | 6 (6-6) |" in md
-    assert "| reps | 50 % | 441 (441-441) | 75 (62-88) |" in md  # no history row 50: the total
+    assert "| dereps | 10, 0.5, 100 | 100 % | 67 (62-72) | 6 (6-6) |" in md
+    assert "| reps | 10, 0.5, 100 | 50 % | 441 (441-441) | 75 (62-88) |" in md  # no history row 50: the total
     assert md.rstrip().endswith("Produced by: `dereps bench --seeds 2`")
 
 

@@ -166,7 +166,7 @@ BAD_CONFIGS = [
     (dict(seed=-1), ConfigError, r"seed must be >= 0"),
     (dict(n_demos=1), ConfigError, r"n_demos must be >= 2"),
     (dict(backend="bullet"), UnknownNameError, r"unknown backend 'bullet'; valid backends are: kinematic, mujoco"),
-    (dict(optimizer="sgd"), UnknownNameError, r"valid optimizers are: cmaes, condition, prompt, reps"),
+    (dict(optimizer="sgd"), UnknownNameError, r"valid optimizers are: cmaes, condition, gauss-newton, prompt, reps"),
     (dict(optimizer="cmaes"), ConfigError, r"turn them off for optimizer 'cmaes'"),
     (dict(rollouts=True), ConfigError, r"rollouts must be an integer, got True"),
     (dict(task=""), ConfigError, r"task must be a task name or a TOML path"),
@@ -203,7 +203,7 @@ WRITTEN_CONFIG = {
 
 #: Options added since: a config written before them loads with their defaults.
 ADDED_OPTIONS = {"cmaes_sigma0": 1.0, "cmaes_diagonal": True, "prompt_learning_rate": 0.2,
-                 "prompt_sigma0": 1.0}
+                 "prompt_sigma0": 1.0, "gn_cov_rate": 0.2}
 
 
 def test_a_config_written_before_loads_and_is_written_back_the_same() -> None:
@@ -417,6 +417,23 @@ def test_resume_needs_a_checkpoint_and_the_same_config(tmp_path: Path) -> None:
     learn(cfg(max_updates=2), out, figures=False)
     with pytest.raises(DerepsError, match=r"different configuration \(rollouts\)"):
         learn(cfg(max_updates=2, rollouts=17), out, resume=True)
+
+
+def test_gauss_newton_learns_from_the_error_vectors_and_resumes_to_the_same_run(tmp_path: Path) -> None:
+    gn = dict(optimizer="gauss-newton", revisit=False, expand=False, buffer=False, rollouts=60,
+              kl_bound=2.0)
+    longer = tmp_path / "longer"
+    res = learn(cfg(max_updates=4, **gn), longer, figures=False)
+    assert res.method == "gauss-newton" and res.rollouts == 1 + 4 * 61
+    rewards = [row[res.history_header.index("mean_reward")] for row in res.history]
+    assert rewards[-1] > 10 * rewards[0]  # rewards are negative: the cost fell tenfold
+    kl = [row[res.history_header.index("kl")] for row in res.history[1:]]
+    assert max(kl) <= 2.0 * (1 + 1e-6)
+    out = tmp_path / "run"
+    learn(cfg(max_updates=2, **gn), out, figures=False)
+    learn(cfg(max_updates=4, **gn), out, resume=True, figures=False)
+    for name in ("history.csv", "policy.npz", "trajectory.npz"):
+        assert (out / name).read_bytes() == (longer / name).read_bytes(), name
 
 
 def test_a_finished_run_resumed_with_a_larger_budget_equals_the_longer_run(tmp_path: Path) -> None:

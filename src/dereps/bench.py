@@ -42,7 +42,7 @@ import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -72,8 +72,15 @@ class BenchConfig:
     backend : str
     max_updates, rollouts : int or None
     kl_bound : float or None
-        None: the task's ``[learn]`` value, else the library's default
-        (:meth:`dereps.learn.LearnConfig.for_task`); resolved on construction.
+        Given: every method runs with it.  None: each method its own, as
+        ``dereps learn --method M`` runs it (the task's ``[learn]`` and
+        ``[learn.M]``, the method's defaults:
+        :meth:`dereps.learn.LearnConfig.for_task`); :meth:`method_config`
+        says what each method runs with, and ``results.json`` records it.
+    options : mapping of str to value
+        Further options of :class:`~dereps.learn.LearnConfig` for every
+        method (``dereps bench --set KEY=VALUE``), e.g. ``gn_cov_rate`` or
+        ``cov_floor``; a method an option does not fit is refused.
     workers : int or None
         Local worker processes (default: all cores).
     ray : str or None
@@ -99,6 +106,7 @@ class BenchConfig:
     ray: str | None = None
     seed_start: int = 0
     demos: str | None = None
+    options: Any = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if isinstance(self.methods, str) or not all(isinstance(m, str) for m in self.methods):
@@ -106,12 +114,19 @@ class BenchConfig:
         object.__setattr__(self, "methods", tuple(self.methods))
         if not self.methods:
             raise ConfigError("at least one method is needed")
-        # validates backend, K, epsilon, max_updates, and fills in the task's defaults
-        resolved = LearnConfig.for_task(self.task, backend=self.backend, max_updates=self.max_updates,
-                                        rollouts=self.rollouts, kl_bound=self.kl_bound)
-        for name in ("max_updates", "rollouts", "kl_bound"):
-            object.__setattr__(self, name, getattr(resolved, name))
-        for name in ("seeds", "max_updates", "rollouts", "seed_start"):
+        if not isinstance(self.options, dict) or not all(isinstance(k, str) for k in self.options):
+            raise ConfigError(f"options must be a mapping of option names to values, got {self.options!r}")
+        fixed = ("task", "backend", "seed", "demos", "threads", "max_updates", "rollouts", "kl_bound",
+                 "optimizer", "revisit", "expand", "buffer", "lfd")
+        from dereps.learn.config import OPTIONS
+
+        for k in self.options:
+            if k in fixed or k not in OPTIONS:
+                valid = ", ".join(o for o in OPTIONS if o not in fixed)
+                raise ConfigError(f"option {k!r} cannot be set for a benchmark; valid options are: {valid}")
+        object.__setattr__(self, "options", dict(self.options))
+        for name in ("seeds", "seed_start") + tuple(
+                n for n in ("max_updates", "rollouts") if getattr(self, n) is not None):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
                 raise ConfigError(f"{name} must be an integer, got {v!r}")
@@ -123,6 +138,8 @@ class BenchConfig:
         for m in self.methods:
             if m not in BENCH_METHODS:
                 raise UnknownNameError("method", m, BENCH_METHODS)
+        # validates backend, K, epsilon, max_updates and the options for every method
+        configs = {m: self.method_config(m) for m in self.methods}
         if len(set(self.methods)) != len(self.methods):
             raise ConfigError(f"methods are repeated: {self.methods}")
         if "dapg" in self.methods and self.backend != "kinematic":
@@ -144,8 +161,9 @@ class BenchConfig:
         from dereps.tasks.spec import load_task
 
         task = load_task(self.task)
-        check_learning(rollouts=resolved.rollouts, n_basis=resolved.n_basis, n_arms=task.n_arms,
-                       n_steps=task.n_steps)
+        for c in configs.values():
+            check_learning(rollouts=c.rollouts, n_basis=c.n_basis, n_arms=task.n_arms,
+                           n_steps=task.n_steps)
         check_thresholds(task)
         check_timing(task)
         check_reachable(task, task.rig.build())
@@ -157,6 +175,34 @@ class BenchConfig:
             from dereps.skill import require_demonstrator
 
             require_demonstrator(task)
+
+    def method_config(self, method: str) -> LearnConfig:
+        """The :class:`~dereps.learn.LearnConfig` of ``method``'s run with the first seed.
+
+        ``dapg`` takes its ``max_updates`` and ``rollouts`` (episodes per
+        update) from the REPS run's.
+        """
+        overrides = dict(self.options) if method != "dapg" else {}
+        return LearnConfig.for_task(
+            self.task, method="reps" if method == "dapg" else method, backend=self.backend,
+            seed=self.seed_start, max_updates=self.max_updates, rollouts=self.rollouts,
+            kl_bound=self.kl_bound, **overrides)
+
+    def recorded_options(self) -> dict[str, Any]:
+        """``max_updates``, ``rollouts``, ``kl_bound`` as ``results.json`` records them.
+
+        The given value, else the methods' common value, else None (they
+        differ: each method's are in its ``config``); ``max_updates`` is
+        then the largest (the length of the figures' update axis).
+        """
+        configs = [self.method_config(m) for m in self.methods]
+        out: dict[str, Any] = {}
+        for name in ("max_updates", "rollouts", "kl_bound"):
+            given = getattr(self, name)
+            values = {getattr(c, name) for c in configs}
+            out[name] = given if given is not None else (
+                values.pop() if len(values) == 1 else max(values) if name == "max_updates" else None)
+        return out
 
     def demos_sha256(self) -> str | None:
         """Digest of the demonstrations' arrays (None: synthetic demonstrations)."""
@@ -175,7 +221,12 @@ class BenchConfig:
                 if k not in ("methods", "seeds", "workers", "ray", "seed_start")}
         base["task_sha256"] = task_digest(self.task)  # an edited task file is another benchmark
         base["demos_sha256"] = self.demos_sha256()  # so are other demonstrations
-        return [dict(base, method=m, seed=s) for m in self.methods for s in self.seed_range]
+        out = []
+        for m in self.methods:
+            c = self.method_config(m)
+            own = dict(base, max_updates=c.max_updates, rollouts=c.rollouts, kl_bound=c.kl_bound)
+            out += [dict(own, method=m, seed=s) for s in self.seed_range]
+        return out
 
     @property
     def seed_range(self) -> range:
@@ -204,7 +255,8 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
     else:
         with warnings.catch_warnings():  # kept in the record (warnings), not printed per worker
             warnings.simplefilter("ignore", DerepsWarning)
-            res = learn(LearnConfig.for_task(method=method, **common), None, figures=False)
+            cfg = LearnConfig.for_task(method=method, **common, **dict(spec.get("options") or {}))
+            res = learn(cfg, None, figures=False)
         rec = res.to_json()
         rec["history"] = {"header": list(res.history_header), "rows": [list(r) for r in res.history]}
         rec["trajectory"] = np.asarray(res.trajectory).tolist()
@@ -572,7 +624,8 @@ def _run_files(out: Path) -> list[Path]:
 
 def _other_benchmark(out: Path, config: BenchConfig, specs: list[dict[str, Any]]) -> str | None:
     """Why ``out`` holds a benchmark made with other options (None: it does not). Reads only."""
-    base = {k: v for k, v in specs[0].items() if k not in ("method", "seed")}
+    bases = {s["method"]: {k: v for k, v in s.items() if k not in ("method", "seed")} for s in specs}
+    first = next(iter(bases.values()))
     res_path = out / "results.json"
     if res_path.exists():
         try:
@@ -581,7 +634,7 @@ def _other_benchmark(out: Path, config: BenchConfig, specs: list[dict[str, Any]]
             res = None
         if not isinstance(res, dict) or not all(k in res for k in _RESULT_OPTIONS):
             return f"{res_path} was not written by dereps bench"
-        mine = {k: getattr(config, "task" if k == "task_file" else k) for k in _RESULT_OPTIONS}
+        mine = {"task_file": config.task, "backend": config.backend, **config.recorded_options()}
         diff = [k for k in _RESULT_OPTIONS if res[k] != mine[k]]
         if diff:
             return "results.json: " + ", ".join(f"{k} {res[k]!r}" for k in diff)
@@ -593,6 +646,7 @@ def _other_benchmark(out: Path, config: BenchConfig, specs: list[dict[str, Any]]
         spec = rec.get("spec") if isinstance(rec, dict) else None
         if not isinstance(spec, dict):
             continue
+        base = bases.get(spec.get("method"), first)
         diff = sorted(k for k in set(base) | (set(spec) - {"method", "seed"})
                       if spec.get(k) != base.get(k))
         if diff:
@@ -860,25 +914,29 @@ def aggregate(config: BenchConfig, records: dict[tuple[str, int], dict[str, Any]
     methods = {}
     for m in config.methods:
         recs = [records[(m, s)] for s in config.seed_range if (m, s) in records]
-        methods[m] = summarise(recs, cast(int, config.max_updates))  # resolved on construction
+        c = config.method_config(m)
+        methods[m] = summarise(recs, c.max_updates)
+        methods[m]["config"] = {"max_updates": c.max_updates, "rollouts": c.rollouts,
+                                "kl_bound": c.kl_bound}
     from dereps.tasks.spec import load_task
 
     demos = None if config.demos is None else {"path": config.demos, "sha256": config.demos_sha256()}
     return {"task": load_task(config.task).name, "task_file": config.task,
-            "backend": config.backend, "max_updates": config.max_updates,
-            "rollouts": config.rollouts, "seeds": config.seeds, "seed_start": config.seed_start,
-            "kl_bound": config.kl_bound, "demos": demos, "methods": methods}
+            "backend": config.backend, **config.recorded_options(), "seeds": config.seeds,
+            "seed_start": config.seed_start, "options": dict(config.options), "demos": demos,
+            "methods": methods}
 
 
 def results_markdown(results: dict[str, Any]) -> str:
     """A markdown table of every method, with the command that produced it."""
     lines = [
-        f"### {results['task']} on {results['backend']} "
-        f"({results['seeds']} seeds, K = {results['rollouts']}, at most {results['max_updates']} updates)",
+        f"### {results['task']} on {results['backend']} ({results['seeds']} seeds, "
+        "each method with its own settings: K rollouts per update, KL bound, most updates)",
         "",
-        "| method | success | rollouts to threshold, median (IQR) | updates to threshold, median (IQR) "
-        "| final metrics (median) | shape distance (m) | wall (s, median) |",
-        "|---|---|---|---|---|---|---|",
+        "| method | K, eps, updates | success | rollouts to threshold, median (IQR) "
+        "| updates to threshold, median (IQR) | final metrics (median) | shape distance (m) "
+        "| wall (s, median) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     demos = results.get("demos")
     lines[1:1] = ["", f"Demonstrations: `{demos['path']}` (sha256 {demos['sha256'][:12]}...)"
@@ -892,8 +950,11 @@ def results_markdown(results: dict[str, Any]) -> str:
         ro = m.get("rollouts_to_threshold") or {}
         ro_s = "-" if ro.get("median") is None else f"{ro['median']:.0f} ({ro['q25']:.0f}-{ro['q75']:.0f})"
         sd = m["shape_distance_median"]
+        mc = m.get("config") or {k: results.get(k) for k in ("rollouts", "kl_bound", "max_updates")}
+        settings = ", ".join("-" if mc.get(k) is None else f"{mc[k]:g}"
+                             for k in ("rollouts", "kl_bound", "max_updates"))
         lines.append(
-            f"| {name} | {100 * m['success_rate']:.0f} % | {ro_s} "
+            f"| {name} | {settings} | {100 * m['success_rate']:.0f} % | {ro_s} "
             f"| {u['median']:.0f} ({u['q25']:.0f}-{u['q75']:.0f}) | {fm} "
             f"| {'-' if sd is None else f'{sd:.4f}'} | {'-' if wall is None else f'{wall:.1f}'} |"
         )
@@ -903,6 +964,8 @@ def results_markdown(results: dict[str, Any]) -> str:
         lines += ["", f"{len(failed)} run(s) failed twice and count as failures "
                   "(run the same command again to retry them):", ""]
         lines += [f"- {name} seed {seed}: {err}" for name, seed, err in failed]
+    if results.get("options"):
+        lines += ["", "Options for every method: " + ", ".join(f"{k} = {v}" for k, v in results["options"].items())]
     if results.get("command"):
         lines += ["", f"Produced by: `{results['command']}`"]
     return "\n".join(lines) + "\n"

@@ -144,6 +144,49 @@ def _resume_command() -> str:
     return shlex.join(["dereps", *args])
 
 
+_SET_HELP = ("Any other option of the run, KEY=VALUE (repeatable), e.g. gn_cov_rate=0.1 or "
+             "cov_floor=1e-3: the keys of a task's [learn] table (docs/tasks.md).")
+
+
+def _parse_set(items: list[str] | None, *, exclude: tuple[str, ...] = ()) -> dict[str, Any]:
+    """``--set KEY=VALUE`` options, typed as a task file's ``[learn]`` keys.
+
+    Raises
+    ------
+    ConfigError
+        A malformed item, an unknown key (the message lists the valid ones)
+        or a value of the wrong type.
+    """
+    from dereps.errors import ConfigError
+    from dereps.tasks.spec import LEARN_KEYS
+
+    valid = [k for k in LEARN_KEYS if k != "method" and k not in exclude]
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, text = item.partition("=")
+        key, text = key.strip(), text.strip()
+        if not sep or not key:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE")
+        if key not in valid:
+            raise ConfigError(f"--set {key}: not an option here; valid keys are: {', '.join(valid)}")
+        kind = LEARN_KEYS[key]
+        try:
+            if kind == "bool":
+                if text.lower() not in ("true", "false"):
+                    raise ValueError
+                out[key] = text.lower() == "true"
+            elif kind == "int":
+                out[key] = int(text)
+            elif kind == "float":
+                out[key] = float(text)
+            else:
+                out[key] = text
+        except ValueError:
+            expected = {"bool": "true or false", "int": "an integer", "float": "a number"}[kind]
+            raise ConfigError(f"--set {key}={text}: expected {expected}") from None
+    return out
+
+
 def _progress_mode(quiet: bool) -> bool | str:
     """Progress of learn/bench: a bar on a terminal, plain lines on stderr otherwise, none if quiet."""
     if quiet:
@@ -194,15 +237,19 @@ def learn(
     force: Annotated[bool, typer.Option(help="Overwrite a previous run in --out.")] = False,
     figures: Annotated[bool, typer.Option(help="Write figures and renders.")] = True,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress (a bar on a terminal, else one line per update on stderr).")] = False,
+    set_: Annotated[list[str] | None, typer.Option("--set", help=_SET_HELP)] = None,
 ) -> None:
-    """Learn a skill from demonstrations and improve it by REPS."""
+    """Learn a skill from demonstrations and improve it (the task's method: see `dereps tasks`)."""
     from dereps.learn import LearnConfig
     from dereps.learn import learn as run
 
     with _sigterm_as_interrupt():
         try:
+            extra = _parse_set(set_, exclude=(
+                "max_updates", "rollouts", "kl_bound", "n_basis", "revisit", "expand", "buffer", "lfd",
+                "revisit_mode", "buffer_decay", "stop_at_threshold"))  # their own options
             cfg = LearnConfig.for_task(
-                str(task_file) if task_file else task, method=method, backend=backend,
+                str(task_file) if task_file else task, method=method, backend=backend, **extra,
                 seed=seed, max_updates=max_updates, rollouts=rollouts, kl_bound=kl_bound,
                 n_basis=n_basis, n_demos=n_demos, demos=str(demos) if demos else None,
                 stop_at_threshold=stop_at_threshold, revisit_mode=revisit_mode,
@@ -326,6 +373,7 @@ def bench(
     figures: Annotated[bool, typer.Option(help="Write the figures.")] = True,
     demos: Annotated[Path | None, typer.Option(help="Demonstrations for every run (.npz, .h5, CSV dir); default: synthetic.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress (a bar on a terminal, else one line per run on stderr).")] = False,
+    set_: Annotated[list[str] | None, typer.Option("--set", help=_SET_HELP + " Applies to every method.")] = None,
 ) -> None:
     """Run the paper's experiments: methods x seeds, statistics and figures."""
     from dereps.bench import BENCH_METHODS, BenchConfig, run_bench
@@ -336,7 +384,8 @@ def bench(
             cfg = BenchConfig(task=task, methods=tuple(method or BENCH_METHODS), seeds=seeds,
                               backend=backend, max_updates=max_updates, rollouts=rollouts,
                               kl_bound=kl_bound, workers=workers, ray=ray, seed_start=seed_start,
-                              demos=str(demos) if demos else None)
+                              demos=str(demos) if demos else None,
+                              options=_parse_set(set_, exclude=("max_updates", "rollouts", "kl_bound")))
             res = run_bench(cfg, out, progress=_progress_mode(quiet), command=cmd, figures=figures,
                             force=force)
         except KeyboardInterrupt as exc:

@@ -62,7 +62,10 @@ def test_assembly_perfect_then_offset() -> None:
     ee = ro.ee_pos.copy()
     ee[1, :, 1, 2] += 3e-3
     ev = evaluate(task, Rollout(**{**ro.__dict__, "ee_pos": ee}))
-    assert ev.rewards[1] == pytest.approx(-task.reward_rate * 2 * 9e-6, rel=1e-9)
+    # form "parts" scores the parts at t2, not the grippers: only the grip term sees it
+    assert ev.rewards[1] == pytest.approx(-task.reward_rate * 9e-6, rel=1e-9)
+    ev34 = evaluate(dataclasses.replace(task, reward_form="eq34"), Rollout(**{**ro.__dict__, "ee_pos": ee}))
+    assert ev34.rewards[1] == pytest.approx(-task.reward_rate * 2 * 9e-6, rel=1e-9)
     assert ev.metrics["dock_error_arm1_m"][1] == pytest.approx(3e-3)
     assert ev.metrics["dock_error_m"][1] == pytest.approx(3e-3)
     assert ev.metrics["dock_error_arm0_m"][1] == pytest.approx(0.0, abs=1e-12)
@@ -92,18 +95,61 @@ def test_a_part_that_was_not_carried_is_not_a_success() -> None:
     assert not ev34.success[1]
 
 
-@pytest.mark.parametrize("angle, ok", [(0.02, True), (0.03, False)])
+@pytest.mark.parametrize("angle, ok", [(0.04, True), (0.06, False)])
 def test_a_tilted_part_fails_beyond_the_angle_limit(angle: float, ok: bool) -> None:
+    """Centred, the peg fits up to a tilt of 2c/L = 51 mrad (c = 1 mm, L = 39 mm)."""
     task = load_task("assembly")
-    assert task.thresholds["part_relative_angle_rad"] == pytest.approx(0.025)
+    assert task.thresholds["part_fit_m"] == pytest.approx(1e-3)
+    assert task.mating_length == pytest.approx(0.039)
     ro = _rollout(task, K=1)
     q = ro.object_quat.copy()
     q[0, :, ro.object_index("protrusion")] = quat_from_axis_angle([0.0, 0.0, 1.0], angle)
     ev = evaluate(task, _with(ro, object_quat=q))
     assert ev.metrics["part_relative_angle_rad"][0] == pytest.approx(angle, rel=1e-9)
+    assert ev.metrics["part_fit_m"][0] == pytest.approx(0.5 * 0.039 * angle, rel=1e-9)
     assert bool(ev.success[0]) is ok
     w = task.part_angle_weight
     assert ev.rewards[0] == pytest.approx(-w * angle**2, rel=1e-9)
+
+
+def test_offset_and_tilt_that_fit_alone_fail_together() -> None:
+    """0.6 mm off-centre and 30 mrad tilted: each fits, both use 1.185 mm > c = 1 mm."""
+    task = load_task("assembly")
+    ro = _rollout(task, K=3)
+    pi = ro.object_index("protrusion")
+    pos, q = ro.object_pos.copy(), ro.object_quat.copy()
+    pos[0, :, pi] += [6e-4, 0.0, 0.0]                      # lateral only (x is across the slot)
+    q[1, :, pi] = quat_from_axis_angle([0.0, 0.0, 1.0], 0.03)  # tilt only
+    pos[2, :, pi] += [6e-4, 0.0, 0.0]                      # both
+    q[2, :, pi] = quat_from_axis_angle([0.0, 0.0, 1.0], 0.03)
+    ev = evaluate(task, _with(ro, object_pos=pos, object_quat=q))
+    np.testing.assert_allclose(ev.metrics["part_fit_m"], [6e-4, 5.85e-4, 1.185e-3], rtol=1e-6)
+    assert ev.success.tolist() == [True, True, False]
+
+
+def test_residuals_square_to_the_cost() -> None:
+    """Assembly: |r|^2 = -reward; grasp: exp(-|r|^2) = reward (no base penalty)."""
+    rng = np.random.default_rng(3)
+    for name in ("assembly", "space_assembly3", "space_capture4", "grasp"):
+        task = load_task(name)
+        ro = _rollout(task, K=4)
+        ee = ro.ee_pos + rng.normal(0.0, 2e-3, ro.ee_pos.shape)
+        pos = ro.object_pos + rng.normal(0.0, 1e-3, ro.object_pos.shape)
+        q = quat_from_axis_angle(rng.normal(size=ro.object_quat.shape[:-1] + (3,)), rng.uniform(0, 0.05, ro.object_quat.shape[:-1]))
+        ev = evaluate(task, _with(ro, ee_pos=ee, object_pos=pos, object_quat=q))
+        cost = np.sum(ev.residuals**2, axis=1)
+        if task.kind == "assembly":
+            np.testing.assert_allclose(cost, -ev.rewards, rtol=1e-10)
+        else:
+            np.testing.assert_allclose(np.exp(-cost), ev.rewards, rtol=1e-10)
+        assert np.all(cost > 0)
+
+
+def test_residuals_of_failed_samples_are_nan() -> None:
+    task = load_task("assembly")
+    ro = _rollout(task, K=3)
+    ev = evaluate(task, _with(ro, failed=np.array([False, True, False]), failure=("", "ik", "")))
+    assert np.isnan(ev.residuals[1]).all() and np.isfinite(ev.residuals[[0, 2]]).all()
 
 
 def test_parts_moved_together_are_still_mated() -> None:
@@ -125,9 +171,9 @@ def test_space_assembly_thresholds_the_part_in_its_socket() -> None:
     task = load_task("space_assembly3")
     ro = _rollout(task, K=2)
     pos = ro.object_pos.copy()
-    pos[1, :, ro.object_index("part")] += np.array([0.0, 6e-4, 0.0])  # 0.6 mm sideways in the socket
+    pos[1, :, ro.object_index("part")] += np.array([0.0, 1.2e-3, 0.0])  # 1.2 mm sideways: into the wall
     ev = evaluate(task, _with(ro, object_pos=pos))
-    assert ev.metrics["part_relative_error_m"][1] == pytest.approx(6e-4, rel=1e-9)
+    assert ev.metrics["part_relative_error_m"][1] == pytest.approx(1.2e-3, rel=1e-9)
     assert ev.success[0] and not ev.success[1]
 
 
@@ -270,7 +316,8 @@ def test_a_capture_whose_panel_was_left_floating_is_not_a_success() -> None:
 @pytest.mark.parametrize(("offset", "ok"), [
     ([0.0, 8e-4, 0.0], True),    # 0.8 mm deeper along the insertion axis: still short of the bottom
     ([0.0, -1.5e-3, 0.0], False),  # 1.5 mm shallower: beyond the 1 mm depth limit
-    ([6e-4, 0.0, 0.0], False),   # 0.6 mm sideways: beyond half the clearance
+    ([6e-4, 0.0, 0.0], True),    # 0.6 mm sideways: within the 1 mm clearance
+    ([0.0, 0.0, 1.1e-3], False),  # 1.1 mm sideways: into the wall
     ([3e-4, 5e-4, -3e-4], True),
 ])
 def test_the_insertion_axis_splits_depth_from_lateral_offset(offset: list[float], ok: bool) -> None:
@@ -285,4 +332,6 @@ def test_the_insertion_axis_splits_depth_from_lateral_offset(offset: list[float]
     assert ev.metrics["part_insertion_error_m"][0] == pytest.approx(abs(dy), abs=1e-12)
     assert bool(ev.success[0]) is ok
     # the reward sees the whole offset
-    assert ev.rewards[0] == pytest.approx(-task.part_pos_weight * (dx**2 + dy**2 + dz**2), rel=1e-9)
+    # the parts relative to each other, and the moved part against where its dock puts it
+    w = task.part_pos_weight + task.reward_rate
+    assert ev.rewards[0] == pytest.approx(-w * (dx**2 + dy**2 + dz**2), rel=1e-9)

@@ -164,15 +164,18 @@ def test_reward_sums_every_arms_targets(name: str) -> None:
     ev = evaluate(task, ro)
     np.testing.assert_allclose(ev.rewards, 0.0, atol=1e-12)
     assert ev.success.all()
-    # arm A-1 off by 2 mm at every step of sample 1: Eq. 34 = -w (2 (2e-3)^2) (grip + dock)
+    # arm A-1 off by 3 mm at every step of sample 1: Eq. 34 = -w (2 (3e-3)^2) (grip + dock)
     A = task.n_arms
     ee = ro.ee_pos.copy()
-    ee[1, :, A - 1, 1] += 2e-3
+    ee[1, :, A - 1, 1] += 3e-3
     ev = evaluate(task, Rollout(**{**ro.__dict__, "ee_pos": ee}))
     assert ev.rewards[0] == pytest.approx(0.0, abs=1e-12)
-    assert ev.rewards[1] == pytest.approx(-task.reward_rate * 2 * 4e-6, rel=1e-9)
-    assert ev.metrics[f"dock_error_arm{A - 1}_m"][1] == pytest.approx(2e-3)
-    assert ev.metrics["grip_error_m"][1] == pytest.approx(2e-3)
+    # Eq. 34 has both terms; form "parts" of a mating assembly scores the parts at t2 instead
+    # of the grippers (the capture keeps Eq. 34's dock terms)
+    n_terms = 1 if task.reward_form == "parts" and name == "space_assembly3" else 2
+    assert ev.rewards[1] == pytest.approx(-task.reward_rate * n_terms * 9e-6, rel=1e-9)
+    assert ev.metrics[f"dock_error_arm{A - 1}_m"][1] == pytest.approx(3e-3)
+    assert ev.metrics["grip_error_m"][1] == pytest.approx(3e-3)
     assert not ev.success[1]
 
 
@@ -182,13 +185,13 @@ def test_part_relative_error_with_a_panel_held_by_two_arms() -> None:
     assert evaluate(task, ro).metrics["part_relative_error_m"].max() < 1e-12
     obj = ro.object_pos.copy()
     obj[1, :, task.scene.object_names.index("part"), 2] -= 1.5e-3  # part 1.5 mm short in z
-    obj[2, :, task.scene.object_names.index("part"), 1] += 0.7e-3  # part 0.7 mm sideways in y
+    obj[2, :, task.scene.object_names.index("part"), 1] += 1.2e-3  # part 1.2 mm sideways in y: into the wall
     ev = evaluate(task, Rollout(**{**ro.__dict__, "object_pos": obj}))
     # z is the socket's insertion axis ([mating] axis): depth, not lateral offset
     assert ev.metrics["part_relative_error_m"][0] == pytest.approx(0.0, abs=1e-12)
     assert ev.metrics["part_insertion_error_m"][1] == pytest.approx(1.5e-3)
     assert ev.metrics["part_relative_error_m"][1] == pytest.approx(0.0, abs=1e-12)
-    assert ev.metrics["part_relative_error_m"][2] == pytest.approx(0.7e-3)
+    assert ev.metrics["part_relative_error_m"][2] == pytest.approx(1.2e-3)
     assert ev.success.tolist() == [True, False, False]
 
 

@@ -22,11 +22,12 @@ from dereps.limits import check_counts
 from dereps.search import REPS, BufferConfig, ExpandedSearch, Gaussian, Optimizer, REPSConfig
 from dereps.tasks.spec import load_task
 
-__all__ = ["LearnConfig", "METHODS", "SWITCHES", "OPTIMIZERS", "OPTIONS", "config_for_method"]
+__all__ = ["LearnConfig", "METHODS", "SWITCHES", "OPTIMIZERS", "OPTIONS", "config_for_method",
+           "DEFAULT_METHOD", "METHOD_DEFAULTS"]
 
 
 #: Optimisers of the weight vector (``"condition"``: none, learning from demonstration only).
-OPTIMIZERS = ("reps", "cmaes", "prompt", "condition")
+OPTIMIZERS = ("reps", "cmaes", "prompt", "condition", "gauss-newton")
 
 #: Methods by name: (optimizer, revisit, expand, buffer, lfd).
 METHODS: dict[str, tuple[str, bool, bool, bool, bool]] = {
@@ -41,6 +42,18 @@ METHODS: dict[str, tuple[str, bool, bool, bool, bool]] = {
     "prompt": ("prompt", False, False, False, True),
     "reps+revisit+buffer": ("reps", True, False, True, True),
     "promp-condition": ("condition", False, False, False, True),
+    "gauss-newton": ("gauss-newton", False, False, False, True),
+}
+
+#: The method of ``dereps learn`` when neither the command line nor the task names one
+#: (the README's benchmark says why).
+DEFAULT_METHOD = "dereps"
+
+#: Options a method brings besides its switches (below the task's ``[learn]``):
+#: the Gauss-Newton search fits a model per update from fewer rollouts than REPS
+#: needs, and takes larger KL steps (its step is the model's, not a reweighting).
+METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
+    "gauss-newton": {"rollouts": 60, "kl_bound": 2.0},
 }
 
 #: The keys of :data:`METHODS`' tuples after the optimiser: the mechanism switches.
@@ -53,12 +66,12 @@ OPTIONS = ("task", "backend", "optimizer", "seed", "max_updates", "rollouts", "k
            "expand", "buffer", "lfd", "n_basis", "demos", "n_demos", "stop_at_threshold",
            "expansion_factor", "expansion_threshold", "expansion_window", "buffer_mix",
            "buffer_capacity", "buffer_decay", "revisit_mode", "cov_floor", "threads",
-           "cmaes_sigma0", "cmaes_diagonal", "prompt_learning_rate", "prompt_sigma0")
+           "cmaes_sigma0", "cmaes_diagonal", "prompt_learning_rate", "prompt_sigma0", "gn_cov_rate")
 
 _INTS = ("seed", "max_updates", "rollouts", "n_basis", "n_demos", "threads", "expansion_window",
          "buffer_capacity")
 _FLOATS = ("kl_bound", "expansion_factor", "expansion_threshold", "buffer_mix", "buffer_decay",
-           "cov_floor", "cmaes_sigma0", "prompt_learning_rate", "prompt_sigma0")
+           "cov_floor", "cmaes_sigma0", "prompt_learning_rate", "prompt_sigma0", "gn_cov_rate")
 _BOOLS = ("revisit", "expand", "buffer", "lfd", "stop_at_threshold", "cmaes_diagonal")
 
 
@@ -138,6 +151,8 @@ class LearnConfig:
     optimizer : str
         ``"reps"`` (the paper's method, with the mechanisms below),
         ``"cmaes"`` or ``"prompt"`` (baselines; the mechanisms must be off),
+        ``"gauss-newton"``: the KL-bounded Gauss-Newton search on the task's
+        error vector (:mod:`dereps.search.gauss_newton`; mechanisms off),
         or ``"condition"``: learning from demonstration only, the
         demonstrations' ProMP conditioned on the task's targets
         (:func:`dereps.skill.condition_on_task`), executed once and never
@@ -183,6 +198,9 @@ class LearnConfig:
     prompt_learning_rate, prompt_sigma0 : float
         The PROMPT baseline's learning rate and exploration scale
         (:class:`~dereps.search.prompt.PROMPTConfig`).
+    gn_cov_rate : float
+        The Gauss-Newton search's fraction of the posterior's covariance
+        shrink, in ``(0, 1]`` (:class:`~dereps.search.gauss_newton.GaussNewtonConfig`).
 
     Attributes
     ----------
@@ -230,6 +248,7 @@ class LearnConfig:
     cmaes_diagonal: bool = True
     prompt_learning_rate: float = 0.2
     prompt_sigma0: float = 1.0
+    gn_cov_rate: float = 0.2
     search: REPSConfig = field(init=False, repr=False, compare=False)
     expansion: ExpandedSearch = field(init=False, repr=False, compare=False)
     buffering: BufferConfig = field(init=False, repr=False, compare=False)
@@ -250,7 +269,7 @@ class LearnConfig:
         self.baseline_config()  # the baselines' configs check their own ranges
 
     def baseline_config(self) -> Any:
-        """The CMA-ES or PROMPT config of this run (None for REPS and conditioning)."""
+        """The CMA-ES, PROMPT or Gauss-Newton config of this run (None for REPS and conditioning)."""
         if self.optimizer == "cmaes":
             from dereps.search.cmaes import CMAESConfig
 
@@ -261,6 +280,11 @@ class LearnConfig:
 
             return PROMPTConfig(n_rollouts=self.rollouts, learning_rate=self.prompt_learning_rate,
                                 sigma0=self.prompt_sigma0)
+        if self.optimizer == "gauss-newton":
+            from dereps.search.gauss_newton import GaussNewtonConfig
+
+            return GaussNewtonConfig(kl_bound=self.kl_bound, n_rollouts=self.rollouts,
+                                     cov_rate=self.gn_cov_rate)
         return None
 
     def reps_config(self, reward_reference: float = 0.0) -> REPSConfig:
@@ -285,6 +309,10 @@ class LearnConfig:
             from dereps.search.prompt import PROMPT
 
             return PROMPT(prior, self.baseline_config())
+        if self.optimizer == "gauss-newton":
+            from dereps.search.gauss_newton import GaussNewton
+
+            return GaussNewton(prior, self.baseline_config())
         # "condition" holds its distribution in a REPS that is never updated
         return REPS(prior, self.reps_config(reward_reference),
                     demo_weights=demo_weights if self.lfd else None)
@@ -306,24 +334,33 @@ class LearnConfig:
     def for_task(cls, task: str = "assembly", method: str | None = None, **overrides: Any) -> LearnConfig:
         """The config of a run on ``task`` with the task's own learner defaults.
 
-        A task file's ``[learn]`` table (:data:`dereps.tasks.spec.LEARN_KEYS`)
-        says how that task is learned (``method``, ``kl_bound``,
-        ``max_updates``, mechanism switches, ...).  Precedence, highest first:
-        ``overrides`` that are not None (the command line), the mechanism
-        switches of ``method`` (an explicit method replaces the task's choice
-        of mechanisms, not its other defaults), the task's ``[learn]``, the
-        field defaults of this class.
+        The method is ``method``, else the task's ``[learn] method``, else
+        :data:`DEFAULT_METHOD`.  Precedence of the options, highest first:
+
+        1. ``overrides`` that are not None (the command line);
+        2. the mechanism switches of an explicit ``method``;
+        3. the task's ``[learn.METHOD]`` table for the method that runs;
+        4. the task's ``[learn]`` keys (every method; its switches only
+           when ``method`` is not given);
+        5. :data:`METHOD_DEFAULTS` of the method, then its switches;
+        6. the field defaults of this class.
 
         Raises
         ------
         UnknownNameError
-            ``method`` (or the task's ``learn.method``) is not in :data:`METHODS`.
+            ``method``, the task's ``learn.method`` or a ``[learn.NAME]``
+            table is not in :data:`METHODS`.
         TaskFileError
             A ``[learn]`` value is out of range (the message names the key).
         """
         spec = load_task(task)
         table = dict(spec.learn)
         task_method = table.pop("method", None)
+        per_method = dict(table.pop("methods", {}))
+        for name in per_method:
+            if name not in METHODS:
+                raise TaskFileError(f"{task}: [learn.{name}]: not a method; valid methods are: "
+                                    f"{', '.join(METHODS)}")
 
         def switches(name: str) -> dict[str, Any]:
             if name not in METHODS:
@@ -331,13 +368,14 @@ class LearnConfig:
             optimizer, *mech = METHODS[name]
             return {"optimizer": optimizer, **dict(zip(SWITCHES, mech, strict=True))}
 
-        values: dict[str, Any] = {}
+        chosen = method or task_method or DEFAULT_METHOD
+        values: dict[str, Any] = {**switches(chosen), **METHOD_DEFAULTS.get(chosen, {})}
         if method is None:
-            if task_method is not None:
-                values.update(switches(task_method))
             values.update(table)
         else:
             values.update({k: v for k, v in table.items() if k not in SWITCHES})
+        values.update(per_method.get(chosen, {}))
+        if method is not None:
             values.update(switches(method))
         try:
             cls(task=task, **values)

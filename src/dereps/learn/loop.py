@@ -273,7 +273,10 @@ def _learn(
             update = search.updates + 1
             W = search.ask(search_rng)
             ev = evaluate(W, update, mean=False)  # raises before the update is applied
-            search.tell(W, ev.rewards)
+            if getattr(search, "uses_residuals", False):  # a search that models the error vector
+                search.tell(W, ev.rewards, residuals=ev.residuals)  # type: ignore[call-arg]
+            else:
+                search.tell(W, ev.rewards)
             last_eval = mean_eval(update)  # Algorithm 1, "Testing"
             search.tell_mean(float(last_eval.rewards[0]))
             n_rollouts += W.shape[0] + 1

@@ -2,6 +2,7 @@
 
 from dereps.search.base import Optimizer, validate_batch
 from dereps.search.cmaes import CMAES, CMAESConfig
+from dereps.search.gauss_newton import GaussNewton, GaussNewtonConfig
 from dereps.search.gaussian import Gaussian
 from dereps.search.mechanisms import BufferConfig, ExpandedSearch, ExperienceBuffer, revisit_accepts
 from dereps.search.prompt import PROMPT, PROMPTConfig
@@ -14,6 +15,8 @@ __all__ = [
     "CMAESConfig",
     "PROMPT",
     "PROMPTConfig",
+    "GaussNewton",
+    "GaussNewtonConfig",
     "Gaussian",
     "REPS",
     "REPSConfig",

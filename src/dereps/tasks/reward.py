@@ -24,9 +24,12 @@ orientation ``q_1^* q_i`` at ``t2`` and the mated one (the initial relative
 orientation).  These are the ``part_relative_error_m`` and
 ``part_relative_angle_rad`` metrics (their maximum over the parts; with an
 insertion axis, ``[mating] axis``, ``part_relative_error_m`` is the lateral
-part of ``e_rel`` and ``part_insertion_error_m`` its axial part), which the
-built-in assembly tasks threshold with limits derived from the parts'
-clearance and engagement length (see the task files).  ``w_p`` and
+part of ``e_rel`` and ``part_insertion_error_m`` its axial part; with the
+engaged length ``L`` too, ``[mating] engaged_length``, ``part_fit_m = d +
+(L / 2) theta`` is the clearance the fit uses: lateral offset ``d`` plus the
+tilt's shift at the ends of the engaged length), which the built-in assembly
+tasks threshold with limits derived from the parts' clearance and
+engagement length (see the task files).  ``w_p`` and
 ``w_theta`` are ``[reward] part_pos_weight`` (1/m^2) and
 ``part_angle_weight`` (1/rad^2).  With a single carried object (a capture:
 nothing mates) the same terms score that object's own pose at ``t2``
@@ -83,6 +86,7 @@ from dereps.rotations import (
     quat_align,
     quat_angle,
     quat_conjugate,
+    quat_log,
     quat_multiply,
     quat_normalize,
     rotate,
@@ -103,11 +107,20 @@ class Evaluation:
     metrics : mapping of str to ndarray, shape (K,)
         SI units, names ending in ``_m`` or ``_rad``.
     success : ndarray of bool, shape (K,)
+    residuals : ndarray, shape (K, R), optional
+        The task's weighted error vector, whose squared norm is the cost the
+        reward is a decreasing function of: ``reward = -|r|^2`` for an
+        assembly, ``reward = exp(-|r|^2) - base penalty`` for a grasp (the
+        module docstring lists the components).  Dimensionless; rows of
+        failed samples are NaN.  A search that models the errors instead
+        of the scalar reward (:class:`~dereps.search.gauss_newton.GaussNewton`)
+        reads it; None where a reward is not of this form.
     """
 
     rewards: NDArray[np.float64]
     metrics: Mapping[str, NDArray[np.float64]]
     success: NDArray[np.bool_]
+    residuals: NDArray[np.float64] | None = None
 
     def sample(self, k: int) -> dict[str, float]:
         """Metrics of sample ``k`` as plain floats."""
@@ -132,6 +145,8 @@ def metric_names(task: TaskSpec) -> tuple[str, ...]:
         names += ["part_relative_error_m", "part_relative_angle_rad"]
         if task.mating_axis is not None:
             names.append("part_insertion_error_m")
+            if task.mating_length > 0:
+                names.append("part_fit_m")
     if task.kind == "grasp":
         names += ["attitude_max_rad", "attitude_mean_rad", "goal_error_m", "grip_slip_m"]
     names += ["base_attitude_change_rad", "base_drift_m"]
@@ -232,6 +247,40 @@ def part_errors(task: TaskSpec, rollout: Rollout) -> tuple[NDArray[np.float64], 
     return np.stack(pos_err, axis=1), np.stack(ang_err, axis=1)
 
 
+def _part_rotvecs(task: TaskSpec, rollout: Rollout) -> NDArray[np.float64]:
+    """Rotation vectors (K, 3 (P - 1)) of the mated parts' relative-orientation errors at t2.
+
+    Their norms are :func:`part_errors`' angles: ``log(mated^* q_1^* q_i)``.
+    """
+    parts = _mating_pairs(task)
+    time = rollout.time
+    t2 = max(p.time for p in task.targets if p.label == "dock")
+    first = parts[0]
+    q1 = _quat_at(time, rollout.object_quat[:, :, rollout.object_index(first.name)], t2)
+    out = []
+    for part in parts[1:]:
+        q = _quat_at(time, rollout.object_quat[:, :, rollout.object_index(part.name)], t2)
+        mated = quat_multiply(quat_conjugate(first.quat), part.quat)
+        out.append(quat_log(quat_multiply(quat_conjugate(mated), quat_multiply(quat_conjugate(q1), q))))
+    return np.concatenate(out, axis=1)
+
+
+def _object_error_vectors(task: TaskSpec, rollout: Rollout) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Position errors (K, 3 P), m, and rotation-vector errors (K, 3 P), rad, of the docked objects at t2.
+
+    Their norms are :func:`object_errors`' distances and angles.
+    """
+    time = rollout.time
+    t2 = max(p.time for p in task.targets if p.label == "dock")
+    pos, rot = [], []
+    for part in _docked_objects(task):
+        i = rollout.object_index(part.name)
+        pos.append(interp_at(time, rollout.object_pos[:, :, i], t2) - part.pos)
+        q = _quat_at(time, rollout.object_quat[:, :, i], t2)
+        rot.append(quat_log(quat_multiply(quat_conjugate(part.quat), q)))
+    return np.concatenate(pos, axis=1), np.concatenate(rot, axis=1)
+
+
 def object_errors(task: TaskSpec, rollout: Rollout) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Position and angle errors of every docked object at t2 against the pose its dock targets imply.
 
@@ -281,11 +330,17 @@ def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
     K = rollout.n_samples
     metrics: dict[str, NDArray[np.float64]] = {}
     sq = np.zeros(K)
+    res: list[NDArray[np.float64]] = []  # (K, n) blocks of the error vector
     by_label: dict[str, list[NDArray[np.float64]]] = {}
+    sq_dock = np.zeros(K)
+    dock_res: list[NDArray[np.float64]] = []
     for p in task.targets:
         x = interp_at(time, rollout.ee_pos[:, :, p.arm], p.time)  # (K, 3)
+        (dock_res if p.label == "dock" else res).append(np.sqrt(task.reward_rate) * (x - p.pos))
         e = np.linalg.norm(x - p.pos, axis=-1)
         sq += e**2  # Eq. (34) terms
+        if p.label == "dock":
+            sq_dock += e**2
         metrics[f"{p.label}_error_arm{p.arm}_m"] = np.maximum(
             metrics.get(f"{p.label}_error_arm{p.arm}_m", 0.0), e
         )
@@ -298,9 +353,13 @@ def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
     metrics["base_attitude_change_rad"] = base_ang.max(axis=1)
     metrics["base_drift_m"] = np.linalg.norm(rollout.base_pos - rollout.base_pos[:, :1], axis=-1).max(axis=1)
     penalty = task.base_penalty * metrics["base_attitude_change_rad"] ** 2  # reaction-aware term
+    penalty_res = np.sqrt(task.base_penalty) * metrics["base_attitude_change_rad"][:, None]
 
     if task.kind == "assembly":
         cost = task.reward_rate * sq  # Eq. (34)
+        placed = task.reward_form == "parts" and bool(_mating_pairs(task))
+        if not placed:
+            res += dock_res
         if _docked_objects(task):
             obj_pos, obj_ang = object_errors(task, rollout)
             metrics["object_error_m"] = obj_pos.max(axis=1)
@@ -309,6 +368,8 @@ def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
                 # one carried object (a capture): its own pose is what must be right
                 cost = cost + np.sum(task.part_pos_weight * obj_pos**2
                                      + task.part_angle_weight * obj_ang**2, axis=1)
+                vec, rot = _object_error_vectors(task, rollout)
+                res += [np.sqrt(task.part_pos_weight) * vec, np.sqrt(task.part_angle_weight) * rot]
         if _mating_pairs(task):
             # the parts themselves at t2: largest error of any part relative to the first
             err, ang_err = part_errors(task, rollout)  # (K, P-1, 3), (K, P-1)
@@ -319,11 +380,20 @@ def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
                 lateral = err - axial[..., None] * task.mating_axis
                 metrics["part_relative_error_m"] = np.linalg.norm(lateral, axis=-1).max(axis=1)
                 metrics["part_insertion_error_m"] = np.abs(axial).max(axis=1)
+                if task.mating_length > 0:  # the clearance the parts use: d + (L/2) theta
+                    fit = np.linalg.norm(lateral, axis=-1) + 0.5 * task.mating_length * ang_err
+                    metrics["part_fit_m"] = fit.max(axis=1)
             metrics["part_relative_angle_rad"] = ang_err.max(axis=1)
-            if task.reward_form == "parts":
+            if placed:
+                # the parts where the docking points put them, instead of the grippers there
+                vec, _ = _object_error_vectors(task, rollout)
+                cost = cost - task.reward_rate * sq_dock + task.reward_rate * np.sum(vec**2, axis=1)
                 cost = cost + np.sum(task.part_pos_weight * np.sum(err**2, axis=-1)
                                      + task.part_angle_weight * ang_err**2, axis=1)
+                res += [np.sqrt(task.reward_rate) * vec, np.sqrt(task.part_pos_weight) * err.reshape(K, -1),
+                        np.sqrt(task.part_angle_weight) * _part_rotvecs(task, rollout)]
         rewards = -cost - penalty
+        res.append(penalty_res)
     else:
         att = task.attitude
         assert att is not None  # guaranteed by parse_task
@@ -337,12 +407,15 @@ def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
         metrics["goal_error_m"] = np.linalg.norm(goal - att.goal, axis=-1)
         # Eq. (33): attitude implied by each arm vs the desired attitude
         i0 = int(np.argmax(mask))
+        n_t = int(mask.sum())
+        q_d_inv = quat_conjugate(att.quat)
         theta_sq = np.zeros(K)
         for a in range(rollout.n_arms):
             ee = rollout.ee_quat[:, :, a]
             rel = quat_multiply(quat_conjugate(ee[:, i0]), obj_q[:, i0])  # arm -> board at start
             implied = quat_multiply(ee[:, mask], rel[:, None])
             theta_sq += np.mean(quat_angle(att.quat, implied) ** 2, axis=1)
+            res.append(np.sqrt(att.rate / n_t) * quat_log(quat_multiply(q_d_inv, implied)).reshape(K, -1))
         metrics["grip_slip_m"] = grip_slip(task, rollout)
         if task.reward_form == "eq33":
             expo = att.rate * theta_sq + task.reward_rate * sq  # Eq. (33)
@@ -351,7 +424,12 @@ def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
             # are at different heights, which the end-effector attitudes do not show.
             theta_sq += np.mean(dev**2, axis=1) + metrics["attitude_max_rad"] ** 2
             expo = att.rate * theta_sq + task.reward_rate * (sq + metrics["goal_error_m"] ** 2)
+            board = quat_log(quat_multiply(q_d_inv, obj_q[:, mask]))  # (K, G_t, 3)
+            worst = board[np.arange(K), np.argmax(dev, axis=1)]       # (K, 3) at the largest tilt
+            res += [np.sqrt(att.rate / n_t) * board.reshape(K, -1), np.sqrt(att.rate) * worst,
+                    np.sqrt(task.reward_rate) * (goal - att.goal)]
         rewards = np.exp(-expo) - penalty  # Eq. (33)
+        res.append(penalty_res)
 
     failed = np.asarray(rollout.failed, dtype=bool)
     if failed.any() and (~failed).any():
@@ -360,4 +438,6 @@ def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
     for name, limit in task.thresholds.items():
         success &= metrics[name] <= limit
     success &= ~failed
-    return Evaluation(rewards, metrics, success)
+    residuals = np.concatenate(res, axis=1)
+    residuals[failed] = np.nan
+    return Evaluation(rewards, metrics, success, residuals)

@@ -67,7 +67,7 @@ LEARN_KEYS: dict[str, str] = {
     "expansion_window": "int", "buffer_mix": "float", "buffer_capacity": "int",
     "buffer_decay": "float", "revisit_mode": "str", "cov_floor": "float",
     "cmaes_sigma0": "float", "cmaes_diagonal": "bool", "prompt_learning_rate": "float",
-    "prompt_sigma0": "float",
+    "prompt_sigma0": "float", "gn_cov_rate": "float",
 }
 RIG_LAYOUTS = ("dual_panda", "space")
 #: How a recorded demonstration's time maps onto the task's duration (``[demonstrations] timing``).
@@ -376,6 +376,12 @@ class TaskSpec:
         into its lateral part (``part_relative_error_m``, against the
         clearance) and its axial part (``part_insertion_error_m``, the
         insertion depth).  None: ``part_relative_error_m`` is the whole 3-D error.
+    mating_length : float
+        Engaged length ``L`` of the mated parts along the axis, m
+        (``[mating] engaged_length``; 0: not given).  With it,
+        ``part_fit_m = d + (L / 2) theta`` (lateral offset plus the tilt's
+        lateral shift at the ends of the engaged length) is measured: the
+        parts fit, wall contact allowed, while it is at most the clearance.
     timing : DemoTimingSpec
         How demonstrations are put on the task's time axis (``[demonstrations]``).
     """
@@ -399,6 +405,7 @@ class TaskSpec:
     learn: Mapping[str, Any] = field(default_factory=dict)
     timing: DemoTimingSpec = DemoTimingSpec()
     mating_axis: NDArray[np.float64] | None = None
+    mating_length: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.reward_form:
@@ -477,13 +484,26 @@ def _parse_objects(r: _Reader) -> tuple[Any, Any]:
 _PART_LEVER = 0.02
 
 
-def _parse_learn(r: _Reader) -> dict[str, Any]:
-    """``[learn]``: the task's learner defaults, keys of :data:`LEARN_KEYS`."""
+def _parse_learn(r: _Reader, per_method: bool = True) -> dict[str, Any]:
+    """``[learn]``: the task's learner defaults, keys of :data:`LEARN_KEYS`.
+
+    A sub-table ``[learn.NAME]`` holds the settings of method ``NAME`` only
+    (used when that method runs); they are returned under the key
+    ``"methods"`` as ``{NAME: {key: value}}``.  Method names are checked
+    where the methods are known (:meth:`dereps.learn.LearnConfig.for_task`).
+    """
     out: dict[str, Any] = {}
     for k in list(r.t):
         kind = LEARN_KEYS.get(k)
+        if kind is None and per_method and isinstance(r.t[k], dict):
+            sub = _parse_learn(r.table(k), per_method=False)
+            if "method" in sub:
+                raise TaskFileError(f"{r._key(k)}.method: a method's own table cannot choose the method")
+            out.setdefault("methods", {})[k] = sub
+            continue
         if kind is None:
-            raise TaskFileError(f"unknown key {r._key(k)!r}; valid keys are: {', '.join(LEARN_KEYS)}")
+            more = " (or a table [learn.METHOD])" if per_method else ""
+            raise TaskFileError(f"unknown key {r._key(k)!r}; valid keys are: {', '.join(LEARN_KEYS)}{more}")
         if kind == "bool":
             out[k] = r.boolean(k)
         elif kind == "str":
@@ -659,9 +679,11 @@ def parse_task(data: Mapping[str, Any], source: str = "<task>") -> TaskSpec:
         rw.done()
         learn = _parse_learn(root.table("learn", None))
         mating_axis = None
+        mating_length = 0.0
         if "mating" in data:
             mt = root.table("mating")
             mating_axis = mt.vector("axis", 3, unit=True)
+            mating_length = mt.number("engaged_length", default=0.0, lo=0.0, hi=10.0)
             mt.done()
 
         rig = _parse_rig(root.table("rig"))
@@ -727,7 +749,7 @@ def parse_task(data: Mapping[str, Any], source: str = "<task>") -> TaskSpec:
         raise TaskFileError(f"{source}: {exc}") from None
     return TaskSpec(name, kind, description, duration, n_steps, rate, rig, scene,
                     tuple(targets), attitude, thresholds, base_penalty, dem, form,
-                    part_weights[0], part_weights[1], learn, timing, mating_axis)
+                    part_weights[0], part_weights[1], learn, timing, mating_axis, mating_length)
 
 
 def builtin_tasks() -> tuple[str, ...]:

@@ -1,0 +1,418 @@
+"""KL-bounded Gauss-Newton search on the task's error vector.
+
+REPS (:mod:`dereps.search.reps`) sees one number per rollout.  Every
+rollout of a task also returns its weighted error vector ``r`` (the target
+errors of every arm, the parts' relative pose, the board's attitude over
+the transport: :attr:`dereps.tasks.reward.Evaluation.residuals`), whose
+squared norm is the cost the reward decreases with.  This optimiser fits a
+linear model of that vector to the samples of one update and solves REPS's
+own problem for it in closed form.
+
+The problem
+-----------
+With the search distribution ``p = N(mu, Sigma)`` and the new one ``q``::
+
+    maximise  E_q[ -|r(w)|^2 ]   subject to   KL(q || p) <= eps          (REPS, Eq. 15)
+
+REPS solves it on samples: ``q(w) ~ p(w) exp(R(w) / eta)`` with weights on
+the K rollouts.  Here the reward is modelled as ``R(w) = -|r0 + J z|^2`` in
+whitened coordinates ``w = mu + B z`` (``B B^T`` is ``Sigma`` on its leading
+subspace), a concave quadratic by construction (MORE, Abdolmaleki et al.
+2015, fits a general quadratic with ``O(D^2)`` parameters; the Gauss-Newton
+model needs the ``R x d`` of ``J``).  ``p(w) exp(R(w) / eta)`` is then
+Gaussian, in ``z`` (``p`` is ``N(0, I)`` there)::
+
+    S^-1 = I + (2 / eta) J^T J                                           (1)
+    m    = -S (2 / eta) J^T r0                                           (2)
+
+and with the singular values ``s_i`` of ``J = U diag(s) V^T``::
+
+    m    = -V diag(2 s / (eta + 2 s^2)) U^T r0
+    S    = I - V diag(c) V^T,   c = 2 s^2 / (eta + 2 s^2)
+    KL(q || p) = 1/2 sum_i ( -c_i - log(1 - c_i) ) + 1/2 |m|^2           (3)
+
+``KL`` decreases from infinity (``eta -> 0``: the full Gauss-Newton step
+with a collapsed covariance) to 0 (``eta -> inf``: no update), so ``eta`` is
+the root of ``KL = eps`` (bisection on ``log eta``) and the bound always
+holds with equality.  It is the learned counterpart of conditioning the
+ProMP on the task's key poses (``dereps.skill.condition_on_task``): a
+Kalman update whose observation matrix is estimated from the rollouts
+instead of read from the basis functions, and whose step the KL bound keeps
+close to the demonstrations.
+
+The model
+---------
+``Sigma = V_a L_a V_a^T + (rest)``: the ``d`` leading eigen-directions
+(eigenvalue at least ``subspace_tol`` times the largest, at most
+``max_dim``, default ``K // 2``) are searched; ``B = V_a L_a^(1/2)``.  A
+ProMP fitted to ``M`` demonstrations has ``M - 1`` such directions plus
+its regulariser: the search stays in the space the demonstrations span,
+as REPS's does.  ``r0`` and ``J`` are the ordinary least-squares fit of
+``r_k = r0 + J z_k`` over the update's valid rollouts (rows of failed
+rollouts are NaN and left out); samples are mirrored pairs ``mu +- B z``
+(``mirrored``), so the fit of ``J`` is not biased by the curvature of
+``r`` and ``r0`` is the mean of each pair.  The directions outside the
+subspace keep their covariance.
+
+``cov_rate`` (in ``(0, 1]``) scales ``c`` before ``eta`` is solved: below 1
+the covariance shrinks more slowly than the posterior (1), for rollouts
+whose errors depend on the weights less smoothly than the model.
+
+Each update needs ``K`` rollouts plus the learning loop's one of the mean;
+``K`` can be much smaller than REPS's (``2 d`` to ``4 d`` rollouts fit a
+model of ``d`` directions).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from dereps.errors import CheckpointError, ConfigError, InvalidInputError
+from dereps.search.base import UpdateDiagnostics, check_mean_reward, validate_batch
+from dereps.search.gaussian import Gaussian
+
+__all__ = ["GaussNewtonConfig", "GaussNewton", "gauss_newton_step", "step_kl"]
+
+
+@dataclass(frozen=True)
+class GaussNewtonConfig:
+    """Settings of :class:`GaussNewton`.
+
+    Attributes
+    ----------
+    kl_bound : float
+        ``eps`` of the KL bound per update (nats), > 0.
+    n_rollouts : int
+        ``K``, rollouts per update, >= 4 (even when ``mirrored``).
+    subspace_tol : float
+        Directions of ``Sigma`` with an eigenvalue below this fraction of
+        the largest are not searched, in ``(0, 1)``.
+    max_dim : int or None
+        Most directions searched; None: ``K // 2``.
+    cov_rate : float
+        Fraction of the posterior's covariance shrink applied, in ``(0, 1]``.
+    mirrored : bool
+        Draw mirrored pairs ``mu +- B z``.
+    trust_region : bool
+        Keep a new mean only if its reward (:meth:`GaussNewton.tell_mean`)
+        is at least the median of the rewards of the samples it was
+        computed from, and adapt the KL bound (module docstring).
+    """
+
+    kl_bound: float = 1.0
+    n_rollouts: int = 30
+    subspace_tol: float = 1e-4
+    max_dim: int | None = None
+    cov_rate: float = 1.0
+    mirrored: bool = True
+    trust_region: bool = True
+    trim: float = 4.0
+    reference: str = "median"
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.kl_bound) and self.kl_bound > 0):
+            raise ConfigError(f"kl_bound must be > 0, got {self.kl_bound}")
+        if int(self.n_rollouts) != self.n_rollouts or self.n_rollouts < 4:
+            raise ConfigError(f"n_rollouts must be an integer >= 4, got {self.n_rollouts}")
+        if self.mirrored and self.n_rollouts % 2:
+            raise ConfigError(f"mirrored sampling needs an even n_rollouts, got {self.n_rollouts}")
+        if not (0 < self.subspace_tol < 1):
+            raise ConfigError(f"subspace_tol must be in (0, 1), got {self.subspace_tol}")
+        if self.max_dim is not None and (int(self.max_dim) != self.max_dim or self.max_dim < 1):
+            raise ConfigError(f"max_dim must be a positive integer or None, got {self.max_dim}")
+        if not (0 < self.cov_rate <= 1):
+            raise ConfigError(f"cov_rate must be in (0, 1], got {self.cov_rate}")
+
+
+def step_kl(s: NDArray[np.float64], ur0: NDArray[np.float64], eta: float,
+            cov_rate: float = 1.0) -> tuple[float, NDArray[np.float64], NDArray[np.float64]]:
+    """KL (Eq. 3), whitened mean step coefficients and shrink factors for one ``eta``.
+
+    Parameters
+    ----------
+    s : ndarray, shape (n,)
+        Singular values of ``J``.
+    ur0 : ndarray, shape (n,)
+        ``U^T r0``.
+    eta : float
+        Temperature, > 0.
+    cov_rate : float
+        Fraction of the shrink ``c`` applied.
+
+    Returns
+    -------
+    kl : float
+    coef : ndarray, shape (n,)
+        ``m = V coef``.
+    c : ndarray, shape (n,)
+        ``S = I - V diag(c) V^T``.
+    """
+    coef = -2.0 * s / (eta + 2.0 * s**2) * ur0  # Eq. (2)
+    c = cov_rate * 2.0 * s**2 / (eta + 2.0 * s**2)  # Eq. (1)
+    kl = 0.5 * float(np.sum(-c - np.log1p(-c)) + coef @ coef)  # Eq. (3)
+    return kl, coef, c
+
+
+def gauss_newton_step(r0: ArrayLike, J: ArrayLike, kl_bound: float, cov_rate: float = 1.0
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float, float]:
+    """The KL-bounded update of ``N(0, I)`` for the model ``r(z) = r0 + J z``.
+
+    Parameters
+    ----------
+    r0 : array_like, shape (R,)
+    J : array_like, shape (R, d)
+    kl_bound : float
+        ``eps`` (nats).
+    cov_rate : float
+        Fraction of the covariance shrink applied (module docstring).
+
+    Returns
+    -------
+    m : ndarray, shape (d,)
+        New mean (whitened).
+    V : ndarray, shape (d, n)
+        Right singular vectors of ``J``.
+    c : ndarray, shape (n,)
+        New covariance ``I - V diag(c) V^T``.
+    eta : float
+        Temperature at which ``KL = kl_bound`` (inf when ``J`` is zero).
+    kl : float
+        ``KL(q || N(0, I))``, equal to ``kl_bound`` to 1e-9 relative unless ``J = 0``.
+    """
+    r0 = np.asarray(r0, dtype=float)
+    J = np.asarray(J, dtype=float)
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    keep = s > s.max(initial=0.0) * 1e-12
+    U, s, V = U[:, keep], s[keep], Vt[keep].T
+    if s.size == 0:
+        return np.zeros(J.shape[1]), V, s, float("inf"), 0.0
+    ur0 = U.T @ r0
+    lo, hi = np.log(float(s.max() ** 2) * 1e-12), np.log(float(s.max() ** 2) * 1e12)
+    for _ in range(200):  # KL(eta) decreases; bisection on log eta
+        mid = 0.5 * (lo + hi)
+        if step_kl(s, ur0, float(np.exp(mid)), cov_rate)[0] > kl_bound:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo < 1e-12:
+            break
+    eta = float(np.exp(hi))  # the side where KL <= eps
+    kl, coef, c = step_kl(s, ur0, eta, cov_rate)
+    return V @ coef, V, c, eta, kl
+
+
+#: Range of the trust region's scale of the KL bound.
+KL_SCALE_RANGE = (1.0 / 64.0, 1.0)
+
+
+class GaussNewton:
+    """Ask/tell Gauss-Newton search with a KL bound (module docstring).
+
+    Parameters
+    ----------
+    prior : Gaussian
+        The initial search distribution (the demonstrations' ProMP).
+    config : GaussNewtonConfig
+
+    Notes
+    -----
+    :meth:`tell` needs the rollouts' error vectors (``residuals``); the
+    learning loop passes :attr:`~dereps.tasks.reward.Evaluation.residuals`
+    because :attr:`uses_residuals` is True.
+    """
+
+    #: The learning loop passes the error vectors to :meth:`tell`.
+    uses_residuals = True
+
+    def __init__(self, prior: Gaussian, config: GaussNewtonConfig | None = None) -> None:
+        self.config = config or GaussNewtonConfig()
+        self._dist = prior
+        self._prior_mean = np.array(prior.mean)
+        self._updates = 0
+        self._mean_rewards: list[float] = []
+        self._kl_scale = 1.0
+        self._before: NDArray[np.float64] | None = None  # the mean before the pending update
+        self._median = -np.inf                            # its samples' median reward
+        self.last_diagnostics: UpdateDiagnostics | None = None
+
+    @property
+    def mean(self) -> NDArray[np.float64]:
+        return np.array(self._dist.mean)
+
+    @property
+    def distribution(self) -> Gaussian:
+        return self._dist
+
+    @property
+    def updates(self) -> int:
+        return self._updates
+
+    @property
+    def dim(self) -> int:
+        return self._dist.dim
+
+    def _basis(self) -> NDArray[np.float64]:
+        """``B`` (D, d): the searched eigen-directions of ``Sigma`` scaled by their std."""
+        lam, vec = np.linalg.eigh(self._dist.cov)
+        order = np.argsort(lam)[::-1]
+        lam, vec = lam[order], vec[:, order]
+        cap = self.config.max_dim or self.config.n_rollouts // 2
+        d = int(min(cap, np.sum(lam >= self.config.subspace_tol * lam[0])))
+        return np.asarray(vec[:, :d] * np.sqrt(lam[:d]))
+
+    def ask(self, rng: np.random.Generator, n: int | None = None) -> NDArray[np.float64]:
+        """``n`` (default ``K``) samples of the search distribution, shape ``(n, D)``.
+
+        With ``mirrored`` (and an even ``n``), rows ``i`` and ``i + n / 2``
+        are ``mu + e`` and ``mu - e``.
+        """
+        n = self.config.n_rollouts if n is None else int(n)
+        if n < 1:
+            raise InvalidInputError(f"n must be >= 1, got {n}")
+        L = self._dist.chol
+        if self.config.mirrored and n % 2 == 0:
+            E = rng.standard_normal((n // 2, self.dim)) @ L.T
+            E = np.concatenate([E, -E])
+        else:
+            E = rng.standard_normal((n, self.dim)) @ L.T
+        return self._dist.mean + E
+
+    def tell(self, samples: ArrayLike, rewards: ArrayLike,
+             residuals: ArrayLike | None = None) -> UpdateDiagnostics:
+        """One update from ``K`` samples, their rewards and their error vectors.
+
+        Parameters
+        ----------
+        samples : array_like, shape (K, D)
+        rewards : array_like, shape (K,)
+            Used for the diagnostics only.
+        residuals : array_like, shape (K, R)
+            The rollouts' error vectors; rows of failed rollouts NaN.
+
+        Raises
+        ------
+        InvalidInputError
+            Missing or ill-shaped residuals, fewer than 3 valid rows, or
+            the batch checks of :func:`~dereps.search.base.validate_batch`.
+        NonFiniteRewardError
+            A reward is NaN or inf.  Nothing changes on any error.
+        """
+        X, Rw = validate_batch(samples, rewards, self.dim)
+        if residuals is None:
+            raise InvalidInputError("GaussNewton.tell needs the rollouts' residuals (error vectors)")
+        E = np.asarray(residuals, dtype=float)
+        if E.ndim != 2 or E.shape[0] != X.shape[0] or E.shape[1] < 1:
+            raise InvalidInputError(f"residuals must have shape ({X.shape[0]}, R >= 1), got {E.shape}")
+        valid = np.all(np.isfinite(E), axis=1)
+        if np.isfinite(self.config.trim) and valid.sum() >= 3:
+            cost = np.sum(E[valid] ** 2, axis=1)
+            keep = cost <= self.config.trim * np.median(cost)
+            if keep.sum() >= 3:
+                idx = np.flatnonzero(valid)
+                valid[idx[~keep]] = False
+        if valid.sum() < 3:
+            raise InvalidInputError(f"{int(valid.sum())} rollouts have finite residuals; at least 3 are needed")
+        B = self._basis()
+        mu = self._dist.mean
+        Z = np.linalg.lstsq(B, (X[valid] - mu).T, rcond=None)[0].T  # (K_v, d) whitened
+        A = np.hstack([np.ones((Z.shape[0], 1)), Z])
+        coef = np.linalg.lstsq(A, E[valid], rcond=None)[0]  # (1 + d, R)
+        r0, J = coef[0], coef[1:].T                           # (R,), (R, d)
+        bound = self.config.kl_bound * (self._kl_scale if self.config.trust_region else 1.0)
+        m, V, c, eta, kl = gauss_newton_step(r0, J, bound, self.config.cov_rate)
+        BV = B @ V
+        cov = self._dist.cov - (BV * c) @ BV.T  # Sigma' = B (I - V c V^T) B^T + rest, Eq. (1)
+        new = Gaussian(mu + B @ m, 0.5 * (cov + cov.T))  # Eq. (2)
+        self._before = np.array(mu)
+        self._median = float(np.median(Rw)) if self.config.reference == "median" else (
+            self._mean_rewards[-1] if self._mean_rewards else -np.inf)
+        self._dist = new
+        self._updates += 1
+        self.last_diagnostics = UpdateDiagnostics.of_samples(
+            self._updates, Rw, entropy=new.entropy(), min_eig=new.min_eigenvalue(exact=False),
+            eta=eta, kl=kl, ess=float(valid.sum()),
+        )
+        return self.last_diagnostics
+
+    def tell_mean(self, reward: float) -> bool:
+        """Report the reward of one rollout of :attr:`mean`; the trust region's verdict.
+
+        With ``trust_region``, the new mean is kept if ``reward`` is at
+        least the median reward of the update's samples (it does better
+        than the search distribution it came from typically did), and the
+        KL bound's scale doubles (at most 1); otherwise the previous mean is
+        restored, the new covariance kept, and the scale halves (at least
+        1/64).  The median, not the best previous mean, is the reference:
+        with contacts a single rollout of a mean can be luckily good, and a
+        reference it set would reject every later step.
+
+        Returns
+        -------
+        bool
+            Whether the latest update's mean was kept.
+
+        Raises
+        ------
+        NonFiniteRewardError
+            If ``reward`` is NaN or inf.
+        """
+        r = check_mean_reward(reward)
+        self._mean_rewards.append(r)
+        diag = self.last_diagnostics
+        if diag is None or diag.accepted is not None:
+            return True
+        keep = not self.config.trust_region or r >= self._median
+        lo, hi = KL_SCALE_RANGE
+        if keep:
+            self._kl_scale = min(hi, 2.0 * self._kl_scale)
+        else:
+            self._kl_scale = max(lo, 0.5 * self._kl_scale)
+            assert self._before is not None
+            self._dist = Gaussian.from_factor(self._before, self._dist.cov, self._dist.chol)
+        self.last_diagnostics = dataclasses.replace(diag, accepted=keep, mean_reward=r)
+        return keep
+
+    def get_state(self) -> dict[str, NDArray[np.float64]]:
+        """Mean, covariance, counters (named arrays, no pickle)."""
+        return {
+            "mean": np.array(self._dist.mean), "cov": np.array(self._dist.cov),
+            "updates": np.array(self._updates), "prior_mean": self._prior_mean.copy(),
+            "mean_rewards": np.array(self._mean_rewards, dtype=float),
+            "kl_scale": np.array(self._kl_scale),
+        }
+
+    def set_state(self, st: dict[str, NDArray[np.float64]]) -> None:
+        """Restore :meth:`get_state`'s output (bitwise).
+
+        Raises
+        ------
+        CheckpointError
+            Missing keys, other shapes, or another prior.
+        """
+        try:
+            mean = np.asarray(st["mean"], dtype=float)
+            cov = np.asarray(st["cov"], dtype=float)
+            updates = int(st["updates"])
+            prior_mean = np.asarray(st["prior_mean"], dtype=float)
+            mean_rewards = [float(x) for x in np.atleast_1d(st["mean_rewards"])]
+            kl_scale = float(st["kl_scale"])
+        except KeyError as e:
+            raise CheckpointError(f"GaussNewton state lacks {e}") from None
+        D = self.dim
+        if mean.shape != (D,) or cov.shape != (D, D):
+            raise CheckpointError(f"GaussNewton state is for D = {mean.shape}, this optimiser has D = {D}")
+        if not np.array_equal(prior_mean, self._prior_mean):
+            raise CheckpointError("GaussNewton state was recorded with another prior")
+        try:
+            self._dist = Gaussian(mean, cov)
+        except InvalidInputError as exc:
+            raise CheckpointError(f"GaussNewton state: {exc}") from None
+        self._updates = updates
+        self._mean_rewards = mean_rewards
+        self._kl_scale = kl_scale
+        self._before = None
+        self.last_diagnostics = None

@@ -1,0 +1,164 @@
+"""The KL-bounded Gauss-Newton search: closed form, KL bound, a linear problem with a known optimum."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dereps.errors import CheckpointError, ConfigError, InvalidInputError, NonFiniteRewardError
+from dereps.search import Gaussian, GaussNewton, GaussNewtonConfig, Optimizer
+from dereps.search.gauss_newton import gauss_newton_step, step_kl
+
+
+def _linear(D: int = 12, R: int = 8, seed: int = 0):
+    """r(w) = A w - b, a prior N(0, Sigma) of full rank: the optimum is the least-squares solution."""
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(R, D))
+    b = rng.normal(size=R)
+    M = rng.normal(size=(D, D))
+    prior = Gaussian(np.zeros(D), M @ M.T / D + 0.1 * np.eye(D))
+    return A, b, prior
+
+
+@pytest.mark.parametrize("eps, rate", [(0.1, 1.0), (1.0, 1.0), (5.0, 0.3)])
+def test_the_step_is_the_posterior_of_the_model_and_holds_the_kl_bound(eps: float, rate: float) -> None:
+    rng = np.random.default_rng(1)
+    J, r0 = rng.normal(size=(6, 4)), rng.normal(size=6)
+    m, V, c, eta, kl = gauss_newton_step(r0, J, eps, rate)
+    assert kl == pytest.approx(eps, rel=1e-9)
+    S = np.eye(4) - (V * c) @ V.T
+    q = Gaussian(m, S)
+    assert q.kl(Gaussian(np.zeros(4), np.eye(4))) == pytest.approx(eps, rel=1e-8)  # Eq. (3)
+    if rate == 1.0:  # Eqs. (1)-(2): p(z) exp(-|r0 + J z|^2 / eta) normalised
+        S_ref = np.linalg.inv(np.eye(4) + 2.0 / eta * J.T @ J)
+        np.testing.assert_allclose(S, S_ref, atol=1e-10)
+        np.testing.assert_allclose(m, -(2.0 / eta) * S_ref @ (J.T @ r0), atol=1e-10)
+
+
+def test_kl_decreases_with_the_temperature() -> None:
+    rng = np.random.default_rng(2)
+    s, ur0 = np.abs(rng.normal(size=5)) + 0.1, rng.normal(size=5)
+    kls = [step_kl(s, ur0, eta)[0] for eta in np.logspace(-4, 4, 30)]
+    assert np.all(np.diff(kls) < 0)
+
+
+def test_a_zero_jacobian_does_not_move() -> None:
+    m, V, c, eta, kl = gauss_newton_step(np.ones(3), np.zeros((3, 2)), 1.0)
+    np.testing.assert_array_equal(m, 0.0)
+    assert kl == 0.0 and eta == np.inf
+
+
+def _run(opt: GaussNewton, A, b, updates: int, seed: int = 0) -> list[float]:
+    rng = np.random.default_rng(seed)
+    kls = []
+    for _ in range(updates):
+        old = opt.distribution
+        W = opt.ask(rng)
+        E = W @ A.T - b
+        opt.tell(W, -np.sum(E**2, axis=1), residuals=E)
+        opt.tell_mean(-float(np.sum((A @ opt.mean - b) ** 2)))
+        kls.append(opt.distribution.kl(old))
+    return kls
+
+
+def test_it_finds_the_least_squares_optimum_of_a_linear_problem_within_the_bound() -> None:
+    A, b, prior = _linear()
+    w_star = np.linalg.lstsq(A, b, rcond=None)[0]
+    opt = GaussNewton(prior, GaussNewtonConfig(kl_bound=1.0, n_rollouts=40, subspace_tol=1e-6))
+    assert isinstance(opt, Optimizer)
+    kls = _run(opt, A, b, 25)
+    assert max(kls) <= 1.0 * (1 + 1e-6)  # the exact Gaussian KL of every update
+    assert kls[0] == pytest.approx(1.0, rel=1e-6)  # the bound is active at the start
+    # R < D: the optimum is a subspace; the residual vanishes there
+    assert np.linalg.norm(A @ opt.mean - b) < 1e-3 * np.linalg.norm(b)
+    assert np.linalg.norm(A @ (opt.mean - w_star)) < 1e-3 * np.linalg.norm(b)
+
+
+def test_it_searches_the_leading_subspace_only() -> None:
+    """A rank-3 prior plus a tiny regulariser: the update keeps the complement's covariance."""
+    rng = np.random.default_rng(4)
+    D = 10
+    U = np.linalg.qr(rng.normal(size=(D, D)))[0]
+    cov = U[:, :3] @ np.diag([4.0, 2.0, 1.0]) @ U[:, :3].T + 1e-9 * np.eye(D)
+    opt = GaussNewton(Gaussian(np.zeros(D), cov), GaussNewtonConfig(n_rollouts=20))
+    A, b = rng.normal(size=(5, D)), rng.normal(size=5)
+    _run(opt, A, b, 1)
+    P = U[:, 3:]  # the complement: its covariance untouched, the mean not moved into it
+    np.testing.assert_allclose(P.T @ opt.distribution.cov @ P, 1e-9 * np.eye(D - 3), atol=1e-15)
+    assert np.linalg.norm(P.T @ opt.mean) < 1e-6 * np.linalg.norm(opt.mean)
+
+
+def test_mirrored_samples_pair_around_the_mean() -> None:
+    _, _, prior = _linear()
+    opt = GaussNewton(prior, GaussNewtonConfig(n_rollouts=10))
+    W = opt.ask(np.random.default_rng(0))
+    np.testing.assert_allclose(W[:5] + W[5:], np.tile(2 * prior.mean, (5, 1)), atol=1e-12)
+
+
+def test_failed_rollouts_are_left_out_of_the_fit() -> None:
+    A, b, prior = _linear()
+    a, c = (GaussNewton(prior, GaussNewtonConfig(n_rollouts=40, mirrored=False)) for _ in range(2))
+    W = a.ask(np.random.default_rng(5))
+    E = W @ A.T - b
+    a.tell(W[2:], -np.sum(E[2:] ** 2, axis=1), residuals=E[2:])
+    E_nan = E.copy()
+    E_nan[:2] = np.nan
+    c.tell(W, -np.sum(E**2, axis=1), residuals=E_nan)
+    np.testing.assert_allclose(a.mean, c.mean, atol=1e-12)
+
+
+def test_bad_input_is_refused_and_changes_nothing() -> None:
+    A, b, prior = _linear()
+    opt = GaussNewton(prior, GaussNewtonConfig(n_rollouts=10))
+    W = opt.ask(np.random.default_rng(0))
+    E = W @ A.T - b
+    R = -np.sum(E**2, axis=1)
+    with pytest.raises(InvalidInputError, match="needs the rollouts' residuals"):
+        opt.tell(W, R)
+    with pytest.raises(InvalidInputError, match=r"residuals must have shape \(10, R >= 1\)"):
+        opt.tell(W, R, residuals=E[:5])
+    E_bad = np.full_like(E, np.nan)
+    E_bad[:2] = E[:2]
+    with pytest.raises(InvalidInputError, match="2 rollouts have finite residuals; at least 3"):
+        opt.tell(W, R, residuals=E_bad)
+    with pytest.raises(NonFiniteRewardError):
+        opt.tell(W, np.where(np.arange(10) == 3, np.nan, R), residuals=E)
+    assert opt.updates == 0
+    np.testing.assert_array_equal(opt.mean, prior.mean)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(kl_bound=0.0), "kl_bound must be > 0"),
+    (dict(n_rollouts=3), "n_rollouts must be an integer >= 4"),
+    (dict(n_rollouts=11), "mirrored sampling needs an even n_rollouts"),
+    (dict(subspace_tol=1.0), r"subspace_tol must be in \(0, 1\)"),
+    (dict(max_dim=0), "max_dim must be a positive integer"),
+    (dict(cov_rate=0.0), r"cov_rate must be in \(0, 1\]"),
+])
+def test_config_errors_name_the_range(kw: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        GaussNewtonConfig(**kw)
+
+
+def test_state_round_trip_gives_the_same_next_update(tmp_path: Path) -> None:
+    A, b, prior = _linear()
+    a = GaussNewton(prior, GaussNewtonConfig(n_rollouts=20))
+    _run(a, A, b, 3)
+    st = a.get_state()
+    np.savez(tmp_path / "s.npz", **st)
+    with np.load(tmp_path / "s.npz", allow_pickle=False) as f:
+        loaded = dict(f)
+    c = GaussNewton(prior, GaussNewtonConfig(n_rollouts=20))
+    c.set_state(loaded)
+    assert c.updates == 3
+    _run(a, A, b, 1, seed=9)
+    _run(c, A, b, 1, seed=9)
+    np.testing.assert_array_equal(a.mean, c.mean)
+    np.testing.assert_array_equal(a.distribution.cov, c.distribution.cov)
+    other = GaussNewton(Gaussian(np.ones(prior.dim), prior.cov))
+    with pytest.raises(CheckpointError, match="another prior"):
+        other.set_state(st)
+    with pytest.raises(CheckpointError, match="lacks"):
+        c.set_state({k: v for k, v in st.items() if k != "cov"})
