@@ -203,7 +203,8 @@ WRITTEN_CONFIG = {
 
 #: Options added since: a config written before them loads with their defaults.
 ADDED_OPTIONS = {"cmaes_sigma0": 1.0, "cmaes_diagonal": True, "prompt_learning_rate": 0.2,
-                 "prompt_sigma0": 1.0, "gn_cov_rate": 0.2}
+                 "prompt_sigma0": 1.0, "gn_cov_rate": 0.2, "gn_reuse": 0, "gn_trim": 4.0,
+                 "gn_trust_region": False}
 
 
 def test_a_config_written_before_loads_and_is_written_back_the_same() -> None:
@@ -274,7 +275,7 @@ def _task_with_learn(tmp_path: Path, table: str) -> str:
 
     src = resources.files("dereps.tasks").joinpath("assembly.toml").read_text()
     head, rest = src.split("[learn]", 1)
-    rest = rest.split("\n\n", 1)[1]  # drop the built-in [learn] table
+    rest = rest[rest.index("[demonstrator]"):]  # drop the built-in [learn] tables
     p = tmp_path / "mine.toml"
     p.write_text(head + table + "\n\n" + rest)
     return str(p)
@@ -292,6 +293,32 @@ def test_the_task_learn_table_sets_defaults_and_the_command_line_overrides(tmp_p
     assert c.kl_bound == 0.8  # ... not the other defaults
     c = LearnConfig.for_task(task, method="reps", backend="kinematic", expand=True)
     assert c.method == "reps+expand"
+
+
+def test_a_methods_own_table_applies_when_that_method_runs(tmp_path: Path) -> None:
+    from dereps.learn.config import METHOD_DEFAULTS
+
+    task = _task_with_learn(tmp_path, '[learn]\nmethod = "reps"\nkl_bound = 0.4\nmax_updates = 9\n\n'
+                            '[learn.reps]\nkl_bound = 0.3\n\n[learn."gauss-newton"]\nrollouts = 40')
+    c = LearnConfig.for_task(task, backend="kinematic")
+    assert (c.method, c.kl_bound, c.max_updates) == ("reps", 0.3, 9)  # [learn.reps] over [learn]
+    c = LearnConfig.for_task(task, method="cmaes", backend="kinematic")
+    assert (c.kl_bound, c.max_updates) == (0.4, 9)  # only [learn]'s keys
+    c = LearnConfig.for_task(task, method="gauss-newton", backend="kinematic")
+    assert (c.rollouts, c.kl_bound) == (40, 0.4)  # its table, then [learn], then METHOD_DEFAULTS
+    assert METHOD_DEFAULTS["gauss-newton"]["rollouts"] != 40
+    c = LearnConfig.for_task(task, method="gauss-newton", backend="kinematic", rollouts=20)
+    assert c.rollouts == 20  # the command line wins
+    plain = _task_with_learn(tmp_path, "[learn]\nmax_updates = 9")
+    c = LearnConfig.for_task(plain, method="gauss-newton", backend="kinematic")
+    assert (c.rollouts, c.kl_bound) == (METHOD_DEFAULTS["gauss-newton"]["rollouts"],
+                                        METHOD_DEFAULTS["gauss-newton"]["kl_bound"])
+    with pytest.raises(DerepsError, match=r"\[learn.fast\]: not a method; valid methods are: dereps"):
+        LearnConfig.for_task(_task_with_learn(tmp_path, "[learn.fast]\nkl_bound = 0.3"), backend="kinematic")
+    with pytest.raises(DerepsError, match=r"learn.reps.method: a method's own table cannot choose"):
+        LearnConfig.for_task(_task_with_learn(tmp_path, '[learn.reps]\nmethod = "dereps"'), backend="kinematic")
+    with pytest.raises(DerepsError, match=r"unknown key 'learn.reps.speed'"):
+        LearnConfig.for_task(_task_with_learn(tmp_path, "[learn.reps]\nspeed = 1"), backend="kinematic")
 
 
 def test_the_task_learn_table_is_validated_with_the_key_named(tmp_path: Path) -> None:

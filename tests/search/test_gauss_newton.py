@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -136,21 +137,27 @@ def test_bad_input_is_refused_and_changes_nothing() -> None:
     (dict(subspace_tol=1.0), r"subspace_tol must be in \(0, 1\)"),
     (dict(max_dim=0), "max_dim must be a positive integer"),
     (dict(cov_rate=0.0), r"cov_rate must be in \(0, 1\]"),
+    (dict(trim=1.0), "trim must be > 1"),
+    (dict(reference="best"), "valid references are: median, previous"),
+    (dict(reuse=-1), "reuse must be an integer >= 0"),
 ])
 def test_config_errors_name_the_range(kw: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         GaussNewtonConfig(**kw)
 
 
-def test_state_round_trip_gives_the_same_next_update(tmp_path: Path) -> None:
+@pytest.mark.parametrize("reuse", [0, 2])
+def test_state_round_trip_gives_the_same_next_update(tmp_path: Path, reuse: int) -> None:
     A, b, prior = _linear()
-    a = GaussNewton(prior, GaussNewtonConfig(n_rollouts=20))
+    config = GaussNewtonConfig(n_rollouts=20, reuse=reuse)
+    a = GaussNewton(prior, config)
     _run(a, A, b, 3)
     st = a.get_state()
     np.savez(tmp_path / "s.npz", **st)
     with np.load(tmp_path / "s.npz", allow_pickle=False) as f:
         loaded = dict(f)
-    c = GaussNewton(prior, GaussNewtonConfig(n_rollouts=20))
+    assert loaded["past_n"].tolist() == ([20] * reuse)
+    c = GaussNewton(prior, config)
     c.set_state(loaded)
     assert c.updates == 3
     _run(a, A, b, 1, seed=9)
@@ -162,3 +169,50 @@ def test_state_round_trip_gives_the_same_next_update(tmp_path: Path) -> None:
         other.set_state(st)
     with pytest.raises(CheckpointError, match="lacks"):
         c.set_state({k: v for k, v in st.items() if k != "cov"})
+
+
+def test_a_rollout_far_outside_the_basin_is_trimmed_from_the_fit() -> None:
+    """One sample with a jump in its errors (a peg caught on an edge) does not move the step."""
+    A, b, prior = _linear(R=8)
+    cfg = GaussNewtonConfig(n_rollouts=40, mirrored=False, subspace_tol=1e-6)
+    clean, jumped, untrimmed = (GaussNewton(prior, cfg), GaussNewton(prior, cfg),
+                                GaussNewton(prior, dataclasses.replace(cfg, trim=np.inf)))
+    W = clean.ask(np.random.default_rng(2))
+    E = W @ A.T - b
+    E_jump = E.copy()
+    E_jump[7] += 50.0
+    R = -np.sum(E_jump**2, axis=1)
+    clean.tell(W[np.arange(40) != 7], R[np.arange(40) != 7], residuals=E[np.arange(40) != 7])
+    jumped.tell(W, R, residuals=E_jump)
+    untrimmed.tell(W, R, residuals=E_jump)
+    np.testing.assert_allclose(jumped.mean, clean.mean, atol=1e-12)
+    assert np.linalg.norm(untrimmed.mean - clean.mean) > 1e-3 * np.linalg.norm(clean.mean - prior.mean)
+
+
+def test_reused_batches_enter_the_fit() -> None:
+    A, b, prior = _linear()
+    a = GaussNewton(prior, GaussNewtonConfig(n_rollouts=10, reuse=2, subspace_tol=1e-6))
+    kls = _run(a, A, b, 12)
+    assert len(a._past) == 2 and max(kls) <= 1.0 * (1 + 1e-6)
+    assert np.linalg.norm(A @ a.mean - b) < 1e-2 * np.linalg.norm(b)  # 10 rollouts fit 12 directions
+
+
+@pytest.mark.parametrize("reference", ["median", "previous"])
+def test_the_trust_region_undoes_a_worse_mean_and_halves_the_bound(reference: str) -> None:
+    A, b, prior = _linear()
+    opt = GaussNewton(prior, GaussNewtonConfig(n_rollouts=20, trust_region=True, reference=reference))
+    opt.tell_mean(-1.0)
+    W = opt.ask(np.random.default_rng(0))
+    E = W @ A.T - b
+    R = -np.sum(E**2, axis=1)
+    opt.tell(W, R, residuals=E)
+    cov = opt.distribution.cov.copy()
+    assert opt.tell_mean(min(R.min(), -1.0) - 1.0) is False  # worse than every reference
+    np.testing.assert_array_equal(opt.mean, prior.mean)
+    np.testing.assert_array_equal(opt.distribution.cov, cov)  # what the samples taught is kept
+    assert opt.last_diagnostics.accepted is False and opt._kl_scale == 0.5
+    W = opt.ask(np.random.default_rng(1))
+    E = W @ A.T - b
+    d = opt.tell(W, -np.sum(E**2, axis=1), residuals=E)
+    assert d.kl == pytest.approx(0.5 * opt.config.kl_bound, rel=1e-6)
+    assert opt.tell_mean(0.0) is True and opt._kl_scale == 1.0

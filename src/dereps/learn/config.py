@@ -66,13 +66,14 @@ OPTIONS = ("task", "backend", "optimizer", "seed", "max_updates", "rollouts", "k
            "expand", "buffer", "lfd", "n_basis", "demos", "n_demos", "stop_at_threshold",
            "expansion_factor", "expansion_threshold", "expansion_window", "buffer_mix",
            "buffer_capacity", "buffer_decay", "revisit_mode", "cov_floor", "threads",
-           "cmaes_sigma0", "cmaes_diagonal", "prompt_learning_rate", "prompt_sigma0", "gn_cov_rate")
+           "cmaes_sigma0", "cmaes_diagonal", "prompt_learning_rate", "prompt_sigma0", "gn_cov_rate",
+           "gn_reuse", "gn_trim", "gn_trust_region")
 
 _INTS = ("seed", "max_updates", "rollouts", "n_basis", "n_demos", "threads", "expansion_window",
-         "buffer_capacity")
+         "buffer_capacity", "gn_reuse")
 _FLOATS = ("kl_bound", "expansion_factor", "expansion_threshold", "buffer_mix", "buffer_decay",
-           "cov_floor", "cmaes_sigma0", "prompt_learning_rate", "prompt_sigma0", "gn_cov_rate")
-_BOOLS = ("revisit", "expand", "buffer", "lfd", "stop_at_threshold", "cmaes_diagonal")
+           "cov_floor", "cmaes_sigma0", "prompt_learning_rate", "prompt_sigma0", "gn_cov_rate", "gn_trim")
+_BOOLS = ("revisit", "expand", "buffer", "lfd", "stop_at_threshold", "cmaes_diagonal", "gn_trust_region")
 
 
 def _checked_options(v: dict[str, Any]) -> dict[str, Any]:
@@ -198,9 +199,10 @@ class LearnConfig:
     prompt_learning_rate, prompt_sigma0 : float
         The PROMPT baseline's learning rate and exploration scale
         (:class:`~dereps.search.prompt.PROMPTConfig`).
-    gn_cov_rate : float
+    gn_cov_rate, gn_reuse, gn_trim, gn_trust_region : float, int, float, bool
         The Gauss-Newton search's fraction of the posterior's covariance
-        shrink, in ``(0, 1]`` (:class:`~dereps.search.gauss_newton.GaussNewtonConfig`).
+        shrink, earlier batches reused in its fit, trimming level and trust
+        region (:class:`~dereps.search.gauss_newton.GaussNewtonConfig`).
 
     Attributes
     ----------
@@ -249,6 +251,9 @@ class LearnConfig:
     prompt_learning_rate: float = 0.2
     prompt_sigma0: float = 1.0
     gn_cov_rate: float = 0.2
+    gn_reuse: int = 0
+    gn_trim: float = 4.0
+    gn_trust_region: bool = False
     search: REPSConfig = field(init=False, repr=False, compare=False)
     expansion: ExpandedSearch = field(init=False, repr=False, compare=False)
     buffering: BufferConfig = field(init=False, repr=False, compare=False)
@@ -284,7 +289,8 @@ class LearnConfig:
             from dereps.search.gauss_newton import GaussNewtonConfig
 
             return GaussNewtonConfig(kl_bound=self.kl_bound, n_rollouts=self.rollouts,
-                                     cov_rate=self.gn_cov_rate)
+                                     cov_rate=self.gn_cov_rate, reuse=self.gn_reuse,
+                                     trim=self.gn_trim, trust_region=self.gn_trust_region)
         return None
 
     def reps_config(self, reward_reference: float = 0.0) -> REPSConfig:

@@ -44,7 +44,7 @@ The model
 ---------
 ``Sigma = V_a L_a V_a^T + (rest)``: the ``d`` leading eigen-directions
 (eigenvalue at least ``subspace_tol`` times the largest, at most
-``max_dim``, default ``K // 2``) are searched; ``B = V_a L_a^(1/2)``.  A
+``max_dim``, default half the rollouts of a fit) are searched; ``B = V_a L_a^(1/2)``.  A
 ProMP fitted to ``M`` demonstrations has ``M - 1`` such directions plus
 its regulariser: the search stays in the space the demonstrations span,
 as REPS's does.  ``r0`` and ``J`` are the ordinary least-squares fit of
@@ -55,8 +55,21 @@ rollouts are NaN and left out); samples are mirrored pairs ``mu +- B z``
 subspace keep their covariance.
 
 ``cov_rate`` (in ``(0, 1]``) scales ``c`` before ``eta`` is solved: below 1
-the covariance shrinks more slowly than the posterior (1), for rollouts
-whose errors depend on the weights less smoothly than the model.
+the covariance shrinks more slowly than the posterior (1), so the KL budget
+goes to the mean's step and the samples keep the spread over which the
+linear model averages the contacts' non-smooth response.
+
+Contacts make the error vector jump: a peg that catches the edge of the slot
+has a 40 mm depth error where its neighbours have 1 mm.  Least squares would
+fit that jump, so rollouts whose cost exceeds ``trim`` times the batch's
+median are left out of the fit (the model is the one of the basin most
+samples are in).  ``reuse`` earlier batches enter the fit too (their
+rollouts are still exact values of ``r``; those above the current trimming
+level are left out), so a model of ``d`` directions needs fewer fresh
+rollouts per update.  With ``trust_region``, an update whose mean does
+worse than ``reference`` is undone (the covariance kept) and the KL bound
+halved for the next update (doubled again, up to ``kl_bound``, after a kept
+one).
 
 Each update needs ``K`` rollouts plus the learning loop's one of the mean;
 ``K`` can be much smaller than REPS's (``2 d`` to ``4 d`` rollouts fit a
@@ -71,11 +84,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from dereps.errors import CheckpointError, ConfigError, InvalidInputError
+from dereps.errors import CheckpointError, ConfigError, InvalidInputError, UnknownNameError
 from dereps.search.base import UpdateDiagnostics, check_mean_reward, validate_batch
 from dereps.search.gaussian import Gaussian
 
-__all__ = ["GaussNewtonConfig", "GaussNewton", "gauss_newton_step", "step_kl"]
+__all__ = ["GaussNewtonConfig", "GaussNewton", "gauss_newton_step", "step_kl", "REFERENCES"]
+
+#: The trust region's references (:attr:`GaussNewtonConfig.reference`).
+REFERENCES = ("median", "previous")
 
 
 @dataclass(frozen=True)
@@ -92,15 +108,23 @@ class GaussNewtonConfig:
         Directions of ``Sigma`` with an eigenvalue below this fraction of
         the largest are not searched, in ``(0, 1)``.
     max_dim : int or None
-        Most directions searched; None: ``K // 2``.
+        Most directions searched; None: half the rollouts of a fit,
+        ``K (1 + reuse) // 2``.
     cov_rate : float
         Fraction of the posterior's covariance shrink applied, in ``(0, 1]``.
     mirrored : bool
         Draw mirrored pairs ``mu +- B z``.
     trust_region : bool
         Keep a new mean only if its reward (:meth:`GaussNewton.tell_mean`)
-        is at least the median of the rewards of the samples it was
-        computed from, and adapt the KL bound (module docstring).
+        beats ``reference``, and adapt the KL bound (module docstring).
+    trim : float
+        Rollouts whose cost ``|r|^2`` exceeds ``trim`` times the batch's
+        median cost are left out of the fit (> 1; ``inf``: none).
+    reference : {"median", "previous"}
+        The trust region's reference: the median reward of the update's
+        samples, or the reward of the previous mean.
+    reuse : int
+        Earlier batches whose rollouts also enter the fit (>= 0).
     """
 
     kl_bound: float = 1.0
@@ -112,6 +136,7 @@ class GaussNewtonConfig:
     trust_region: bool = True
     trim: float = 4.0
     reference: str = "median"
+    reuse: int = 0
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.kl_bound) and self.kl_bound > 0):
@@ -126,6 +151,12 @@ class GaussNewtonConfig:
             raise ConfigError(f"max_dim must be a positive integer or None, got {self.max_dim}")
         if not (0 < self.cov_rate <= 1):
             raise ConfigError(f"cov_rate must be in (0, 1], got {self.cov_rate}")
+        if not (self.trim > 1):  # inf allowed
+            raise ConfigError(f"trim must be > 1 (inf: keep every rollout), got {self.trim}")
+        if self.reference not in REFERENCES:
+            raise UnknownNameError("reference", self.reference, REFERENCES)
+        if isinstance(self.reuse, bool) or int(self.reuse) != self.reuse or self.reuse < 0:
+            raise ConfigError(f"reuse must be an integer >= 0, got {self.reuse}")
 
 
 def step_kl(s: NDArray[np.float64], ur0: NDArray[np.float64], eta: float,
@@ -237,6 +268,7 @@ class GaussNewton:
         self._kl_scale = 1.0
         self._before: NDArray[np.float64] | None = None  # the mean before the pending update
         self._median = -np.inf                            # its samples' median reward
+        self._past: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []  # reused batches
         self.last_diagnostics: UpdateDiagnostics | None = None
 
     @property
@@ -260,7 +292,7 @@ class GaussNewton:
         lam, vec = np.linalg.eigh(self._dist.cov)
         order = np.argsort(lam)[::-1]
         lam, vec = lam[order], vec[:, order]
-        cap = self.config.max_dim or self.config.n_rollouts // 2
+        cap = self.config.max_dim or self.config.n_rollouts * (1 + self.config.reuse) // 2
         d = int(min(cap, np.sum(lam >= self.config.subspace_tol * lam[0])))
         return np.asarray(vec[:, :d] * np.sqrt(lam[:d]))
 
@@ -316,17 +348,26 @@ class GaussNewton:
                 valid[idx[~keep]] = False
         if valid.sum() < 3:
             raise InvalidInputError(f"{int(valid.sum())} rollouts have finite residuals; at least 3 are needed")
+        Xv, Ev = X[valid], E[valid]
+        Xf, Ef = Xv, Ev
+        if self.config.reuse and self._past:
+            Xp = np.concatenate([x for x, _ in self._past])
+            Ep = np.concatenate([e for _, e in self._past])
+            good = np.sum(Ep**2, axis=1) <= self.config.trim * np.median(np.sum(Ev**2, axis=1))
+            Xf, Ef = np.concatenate([Xv, Xp[good]]), np.concatenate([Ev, Ep[good]])
         B = self._basis()
         mu = self._dist.mean
-        Z = np.linalg.lstsq(B, (X[valid] - mu).T, rcond=None)[0].T  # (K_v, d) whitened
+        Z = np.linalg.lstsq(B, (Xf - mu).T, rcond=None)[0].T  # (K_v, d) whitened
         A = np.hstack([np.ones((Z.shape[0], 1)), Z])
-        coef = np.linalg.lstsq(A, E[valid], rcond=None)[0]  # (1 + d, R)
+        coef = np.linalg.lstsq(A, Ef, rcond=None)[0]  # (1 + d, R)
         r0, J = coef[0], coef[1:].T                           # (R,), (R, d)
         bound = self.config.kl_bound * (self._kl_scale if self.config.trust_region else 1.0)
         m, V, c, eta, kl = gauss_newton_step(r0, J, bound, self.config.cov_rate)
         BV = B @ V
         cov = self._dist.cov - (BV * c) @ BV.T  # Sigma' = B (I - V c V^T) B^T + rest, Eq. (1)
         new = Gaussian(mu + B @ m, 0.5 * (cov + cov.T))  # Eq. (2)
+        if self.config.reuse:
+            self._past = [(Xv, Ev), *self._past][: self.config.reuse]
         self._before = np.array(mu)
         self._median = float(np.median(Rw)) if self.config.reference == "median" else (
             self._mean_rewards[-1] if self._mean_rewards else -np.inf)
@@ -383,6 +424,9 @@ class GaussNewton:
             "updates": np.array(self._updates), "prior_mean": self._prior_mean.copy(),
             "mean_rewards": np.array(self._mean_rewards, dtype=float),
             "kl_scale": np.array(self._kl_scale),
+            "past_X": np.concatenate([x for x, _ in self._past]) if self._past else np.zeros((0, self.dim)),
+            "past_E": np.concatenate([e for _, e in self._past]) if self._past else np.zeros((0, 0)),
+            "past_n": np.array([len(x) for x, _ in self._past], dtype=np.int64),
         }
 
     def set_state(self, st: dict[str, NDArray[np.float64]]) -> None:
@@ -400,6 +444,9 @@ class GaussNewton:
             prior_mean = np.asarray(st["prior_mean"], dtype=float)
             mean_rewards = [float(x) for x in np.atleast_1d(st["mean_rewards"])]
             kl_scale = float(st["kl_scale"])
+            past_X = np.asarray(st["past_X"], dtype=float)
+            past_E = np.asarray(st["past_E"], dtype=float)
+            past_n = np.asarray(st["past_n"], dtype=np.int64)
         except KeyError as e:
             raise CheckpointError(f"GaussNewton state lacks {e}") from None
         D = self.dim
@@ -414,5 +461,7 @@ class GaussNewton:
         self._updates = updates
         self._mean_rewards = mean_rewards
         self._kl_scale = kl_scale
+        cuts = np.cumsum(past_n)[:-1]
+        self._past = list(zip(np.split(past_X, cuts), np.split(past_E, cuts), strict=True)) if past_n.size else []
         self._before = None
         self.last_diagnostics = None
