@@ -23,7 +23,7 @@ from dereps.search import REPS, BufferConfig, ExpandedSearch, Gaussian, Optimize
 from dereps.tasks.spec import load_task
 
 __all__ = ["LearnConfig", "METHODS", "SWITCHES", "OPTIMIZERS", "OPTIONS", "config_for_method",
-           "DEFAULT_METHOD", "METHOD_DEFAULTS"]
+           "DEFAULT_METHODS", "METHOD_DEFAULTS"]
 
 
 #: Optimisers of the weight vector (``"condition"``: none, learning from demonstration only).
@@ -45,15 +45,17 @@ METHODS: dict[str, tuple[str, bool, bool, bool, bool]] = {
     "gauss-newton": ("gauss-newton", False, False, False, True),
 }
 
-#: The method of ``dereps learn`` when neither the command line nor the task names one
-#: (the README's benchmark says why).
-DEFAULT_METHOD = "dereps"
+#: The method of ``dereps learn`` when neither the command line nor the task names one,
+#: by task kind (the README's benchmarks say why: the Gauss-Newton search learns the
+#: assemblies in a fraction of REPS's rollouts; on the grasp, whose board attitude
+#: over the whole transport the demonstrations' subspace cannot hold, it stalls).
+DEFAULT_METHODS: dict[str, str] = {"assembly": "gauss-newton", "grasp": "reps+revisit+buffer"}
 
 #: Options a method brings besides its switches (below the task's ``[learn]``):
 #: the Gauss-Newton search fits a model per update from fewer rollouts than REPS
 #: needs, and takes larger KL steps (its step is the model's, not a reweighting).
 METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
-    "gauss-newton": {"rollouts": 60, "kl_bound": 2.0},
+    "gauss-newton": {"rollouts": 40, "kl_bound": 2.0, "gn_reuse": 1},
 }
 
 #: The keys of :data:`METHODS`' tuples after the optimiser: the mechanism switches.
@@ -341,7 +343,7 @@ class LearnConfig:
         """The config of a run on ``task`` with the task's own learner defaults.
 
         The method is ``method``, else the task's ``[learn] method``, else
-        :data:`DEFAULT_METHOD`.  Precedence of the options, highest first:
+        :data:`DEFAULT_METHODS` of the task's kind.  Precedence of the options, highest first:
 
         1. ``overrides`` that are not None (the command line);
         2. the mechanism switches of an explicit ``method``;
@@ -374,7 +376,7 @@ class LearnConfig:
             optimizer, *mech = METHODS[name]
             return {"optimizer": optimizer, **dict(zip(SWITCHES, mech, strict=True))}
 
-        chosen = method or task_method or DEFAULT_METHOD
+        chosen = method or task_method or DEFAULT_METHODS[spec.kind]
         values: dict[str, Any] = {**switches(chosen), **METHOD_DEFAULTS.get(chosen, {})}
         if method is None:
             values.update(table)

@@ -133,7 +133,7 @@ class GaussNewtonConfig:
     max_dim: int | None = None
     cov_rate: float = 1.0
     mirrored: bool = True
-    trust_region: bool = True
+    trust_region: bool = False
     trim: float = 4.0
     reference: str = "median"
     reuse: int = 0
