@@ -97,7 +97,10 @@ def test_the_lfd_only_baseline_runs_on_own_demonstrations(own, tmp_path) -> None
     s = json.loads((out / "summary.json").read_text())
     assert (s["method"], s["updates"], s["rollouts"]) == ("promp-condition", 0, 1)
     demos = load_demonstrations(own["npz"])
-    cond = condition_on_task(ProMP.fit_poses(demos, basis=GaussianBasis(30)), load_task(own["task"]))
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):  # as learn() computes it: bitwise the same
+        cond = condition_on_task(ProMP.fit_poses(demos, basis=GaussianBasis(30)), load_task(own["task"]))
     with np.load(out / "policy.npz") as z:
         np.testing.assert_array_equal(z["mean"], cond.mean)
     # the conditioned mean passes through every target at its time (the backend's lag remains)

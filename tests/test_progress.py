@@ -73,7 +73,8 @@ def test_learn_without_a_terminal_prints_progress_lines_and_quiet_silences_them(
                        timeout=300)  # stderr is a pipe, not a terminal
     assert r.returncode == 0, r.stderr
     lines = [ln for ln in r.stderr.splitlines() if not ln.startswith("warning: ")]
-    assert re.fullmatch(r"assembly dereps kinematic: update 0/3, reward of the mean .*, \d+\.\d s", lines[0])
-    assert lines[-1].startswith("assembly dereps kinematic: update 3/3,")
+    # the assembly's default method
+    assert re.fullmatch(r"assembly gauss-newton kinematic: update 0/3, reward of the mean .*, \d+\.\d s", lines[0])
+    assert lines[-1].startswith("assembly gauss-newton kinematic: update 3/3,")
     r = CliRunner().invoke(app, [*args[3:], "--out", str(tmp_path / "b"), "--quiet"])
     assert r.exit_code == 0 and "update" not in r.stderr
