@@ -671,3 +671,16 @@ def test_temporaries_of_a_killed_benchmark_are_removed_and_the_user_s_kept(
     res = run_bench(tiny(), out, figures=False)
     assert comparable(res) == comparable({**undisturbed, "command": ""})
     assert not [f for f in stale if f.exists()] and all(f.exists() for f in kept)
+
+
+def test_curves_against_rollouts_hold_each_runs_value_until_its_next_update() -> None:
+    from dereps.plots_bench import curves_vs_rollouts
+
+    header = ["update", "rollouts", "mean_reward"]
+    rows = [[0, 1, -3.0], [1, 41, -2.0], [2, 81, -1.0]]
+    done = {"history": {"header": header, "rows": rows}, "updates_to_threshold": 2}
+    spent = {"history": {"header": header, "rows": rows}, "updates_to_threshold": None}
+    grid = np.array([0.0, 1.0, 40.0, 41.0, 81.0, 100.0])
+    y = curves_vs_rollouts([done, spent], "mean_reward", grid)
+    np.testing.assert_array_equal(y[0], [np.nan, -3.0, -3.0, -2.0, -1.0, -1.0])  # stopped: kept
+    np.testing.assert_array_equal(y[1], [np.nan, -3.0, -3.0, -2.0, -1.0, np.nan])  # out of budget

@@ -10,11 +10,12 @@ import numpy as np
 from dereps.atomic import atomic_savefig
 from dereps.plots import _plt
 
-__all__ = ["bench_figures", "curves", "BENCH_FIGURES"]
+__all__ = ["bench_figures", "curves", "curves_vs_rollouts", "BENCH_FIGURES"]
 
 #: Every figure :func:`bench_figures` may write (``--force`` deletes only these).
 BENCH_FIGURES = ("fig6_lfd.png", "fig7a_mechanisms.png", "fig7b_sample_reward.png",
-                 "fig7c_updates_box.png", "fig8_baselines.png", "fig9_trajectories.png")
+                 "fig7c_updates_box.png", "fig8_baselines.png", "fig9_trajectories.png",
+                 "rollouts.png")
 
 
 def curves(records: list[dict[str, Any]], column: str, max_updates: int) -> np.ndarray:
@@ -38,6 +39,30 @@ def curves(records: list[dict[str, Any]], column: str, max_updates: int) -> np.n
         for j in range(1, last + 1):
             if np.isnan(out[i, j]):
                 out[i, j] = out[i, j - 1]
+    return out
+
+
+def curves_vs_rollouts(records: list[dict[str, Any]], column: str, grid: np.ndarray) -> np.ndarray:
+    """``column`` of each run at the rollout counts ``grid``, ``(runs, grid.size)``.
+
+    A run's value at ``n`` rollouts is the one of its last update that had
+    spent at most ``n`` (NaN before its first row); after its last update it
+    keeps its last value (stopped at the threshold, its policy no longer
+    changes; a run that ran out of budget is NaN beyond it).
+    """
+    out = np.full((len(records), grid.size), np.nan)
+    for i, r in enumerate(records):
+        h = r["history"]
+        if not h["rows"] or column not in h["header"] or "rollouts" not in h["header"]:
+            continue
+        a = np.asarray(h["rows"], dtype=float)
+        n = a[:, h["header"].index("rollouts")]
+        v = a[:, h["header"].index(column)]
+        idx = np.searchsorted(n, grid, side="right") - 1
+        ok = idx >= 0
+        out[i, ok] = v[idx[ok]]
+        if r.get("updates_to_threshold") is None:
+            out[i, grid > n[-1]] = np.nan
     return out
 
 
@@ -76,6 +101,36 @@ def bench_figures(out: Path, results: dict[str, Any], records: dict[tuple[str, i
         atomic_savefig(fig, out / name, dpi=120)
         plt.close(fig)
         paths.append(out / name)
+
+    # reward of the mean against rollouts (what costs physics time), every method
+    spent = [row[r["history"]["header"].index("rollouts")] for r in records.values()
+             if r["history"]["rows"] and "rollouts" in r["history"]["header"]
+             for row in r["history"]["rows"][-1:]]
+    if spent:
+        grid = np.linspace(0.0, max(spent), 200)
+        fig, ax = plt.subplots(figsize=(6, 3.6))
+        negative = all(row[r["history"]["header"].index("mean_reward")] <= 0 for r in records.values()
+                       if r["history"]["rows"] and "mean_reward" in r["history"]["header"]
+                       for row in r["history"]["rows"])
+        for i, m in enumerate(methods):
+            y = curves_vs_rollouts(_by_method(records, m), "mean_reward", grid)
+            if negative:
+                y = -y
+            with np.errstate(all="ignore"):
+                med = np.nanmedian(y, axis=0)
+                lo, hi = np.nanpercentile(y, 25, axis=0), np.nanpercentile(y, 75, axis=0)
+            ax.plot(grid, med, color=f"C{i}", label=m)
+            ax.fill_between(grid, lo, hi, color=f"C{i}", alpha=0.2)
+        ax.set_xlabel("rollouts")
+        ax.set_ylabel("cost of the mean, -reward" if negative else "reward of the mean")
+        if negative:
+            ax.set_yscale("log")
+        ax.set_title(f"median and IQR over {results['seeds']} seeds", fontsize=9)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        atomic_savefig(fig, out / "rollouts.png", dpi=120)
+        plt.close(fig)
+        paths.append(out / "rollouts.png")
 
     fig_rewards("fig6_lfd.png", ["dereps", "dereps-nolfd", "reps", "reps-nolfd"], "with and without LfD")
     mech = ["reps", "reps+revisit", "reps+expand", "reps+buffer", "dereps"]
