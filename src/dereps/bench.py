@@ -945,7 +945,7 @@ def results_markdown(results: dict[str, Any]) -> str:
         u = m["updates_to_threshold"]
         fm = ", ".join(f"{k} {'-' if v is None else f'{v:.2e}'}"
                        for k, v in m["final_metrics_median"].items()
-                       if k.endswith(("error_m", "max_rad", "angle_rad", "slip_m")) and "arm" not in k)
+                       if k.endswith(("error_m", "max_rad", "angle_rad", "slip_m", "fit_m")) and "arm" not in k)
         wall = m["wall_s_median"]
         ro = m.get("rollouts_to_threshold") or {}
         ro_s = "-" if ro.get("median") is None else f"{ro['median']:.0f} ({ro['q25']:.0f}-{ro['q75']:.0f})"
