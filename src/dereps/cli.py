@@ -145,7 +145,7 @@ def _resume_command() -> str:
 
 
 _SET_HELP = ("Any other option of the run, KEY=VALUE (repeatable), e.g. gn_cov_rate=0.1 or "
-             "cov_floor=1e-3: the keys of a task's [learn] table (docs/tasks.md).")
+             "cov_floor=1e-3: the keys of a task file's [learn] table (dereps.tasks.spec.LEARN_KEYS).")
 
 
 def _parse_set(items: list[str] | None, *, exclude: tuple[str, ...] = ()) -> dict[str, Any]:
