@@ -299,14 +299,14 @@ def test_a_methods_own_table_applies_when_that_method_runs(tmp_path: Path) -> No
     from dereps.learn.config import METHOD_DEFAULTS
 
     task = _task_with_learn(tmp_path, '[learn]\nmethod = "reps"\nkl_bound = 0.4\nmax_updates = 9\n\n'
-                            '[learn.reps]\nkl_bound = 0.3\n\n[learn."gauss-newton"]\nrollouts = 40')
+                            '[learn.reps]\nkl_bound = 0.3\n\n[learn."gauss-newton"]\nrollouts = 24')
     c = LearnConfig.for_task(task, backend="kinematic")
     assert (c.method, c.kl_bound, c.max_updates) == ("reps", 0.3, 9)  # [learn.reps] over [learn]
     c = LearnConfig.for_task(task, method="cmaes", backend="kinematic")
     assert (c.kl_bound, c.max_updates) == (0.4, 9)  # only [learn]'s keys
     c = LearnConfig.for_task(task, method="gauss-newton", backend="kinematic")
-    assert (c.rollouts, c.kl_bound) == (40, 0.4)  # its table, then [learn], then METHOD_DEFAULTS
-    assert METHOD_DEFAULTS["gauss-newton"]["rollouts"] != 40
+    assert (c.rollouts, c.kl_bound) == (24, 0.4)  # its table, then [learn], then METHOD_DEFAULTS
+    assert METHOD_DEFAULTS["gauss-newton"]["rollouts"] != 24
     c = LearnConfig.for_task(task, method="gauss-newton", backend="kinematic", rollouts=20)
     assert c.rollouts == 20  # the command line wins
     plain = _task_with_learn(tmp_path, "[learn]\nmax_updates = 9")
