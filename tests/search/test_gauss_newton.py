@@ -216,3 +216,19 @@ def test_the_trust_region_undoes_a_worse_mean_and_halves_the_bound(reference: st
     d = opt.tell(W, -np.sum(E**2, axis=1), residuals=E)
     assert d.kl == pytest.approx(0.5 * opt.config.kl_bound, rel=1e-6)
     assert opt.tell_mean(0.0) is True and opt._kl_scale == 1.0
+
+
+def test_the_previous_reference_is_the_kept_mean_not_a_rejected_one() -> None:
+    A, b, prior = _linear()
+    opt = GaussNewton(prior, GaussNewtonConfig(n_rollouts=20, trust_region=True, reference="previous"))
+    opt.tell_mean(-1.0)
+    rng = np.random.default_rng(0)
+    for reward, kept in ((-5.0, False), (-2.0, False), (-0.5, True), (-0.7, False)):
+        W = opt.ask(rng)
+        E = W @ A.T - b
+        before = opt.mean
+        opt.tell(W, -np.sum(E**2, axis=1), residuals=E)
+        # -2 is better than the rejected -5 but not than the kept -1
+        assert opt.tell_mean(reward) is kept
+        if not kept:
+            np.testing.assert_array_equal(opt.mean, before)

@@ -267,7 +267,8 @@ class GaussNewton:
         self._mean_rewards: list[float] = []
         self._kl_scale = 1.0
         self._before: NDArray[np.float64] | None = None  # the mean before the pending update
-        self._median = -np.inf                            # its samples' median reward
+        self._reference = -np.inf     # what the pending update's mean must beat
+        self._kept_reward = -np.inf   # reward of the current (kept) mean
         self._past: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []  # reused batches
         self.last_diagnostics: UpdateDiagnostics | None = None
 
@@ -369,8 +370,8 @@ class GaussNewton:
         if self.config.reuse:
             self._past = [(Xv, Ev), *self._past][: self.config.reuse]
         self._before = np.array(mu)
-        self._median = float(np.median(Rw)) if self.config.reference == "median" else (
-            self._mean_rewards[-1] if self._mean_rewards else -np.inf)
+        self._reference = (float(np.median(Rw)) if self.config.reference == "median"
+                           else self._kept_reward)
         self._dist = new
         self._updates += 1
         self.last_diagnostics = UpdateDiagnostics.of_samples(
@@ -383,13 +384,14 @@ class GaussNewton:
         """Report the reward of one rollout of :attr:`mean`; the trust region's verdict.
 
         With ``trust_region``, the new mean is kept if ``reward`` is at
-        least the median reward of the update's samples (it does better
-        than the search distribution it came from typically did), and the
-        KL bound's scale doubles (at most 1); otherwise the previous mean is
-        restored, the new covariance kept, and the scale halves (at least
-        1/64).  The median, not the best previous mean, is the reference:
-        with contacts a single rollout of a mean can be luckily good, and a
-        reference it set would reject every later step.
+        least the reference (``reference = "median"``: the median reward of
+        the update's samples, i.e. it does better than the search
+        distribution it came from typically did; ``"previous"``: the reward
+        of the mean kept before it), and the KL bound's scale doubles (at
+        most 1); otherwise the previous mean is restored, the new covariance
+        kept, and the scale halves (at least 1/64).  The median is the
+        default reference: with contacts a single rollout of a mean can be
+        luckily good, and a reference it set would reject every later step.
 
         Returns
         -------
@@ -405,10 +407,12 @@ class GaussNewton:
         self._mean_rewards.append(r)
         diag = self.last_diagnostics
         if diag is None or diag.accepted is not None:
+            self._kept_reward = r
             return True
-        keep = not self.config.trust_region or r >= self._median
+        keep = not self.config.trust_region or r >= self._reference
         lo, hi = KL_SCALE_RANGE
         if keep:
+            self._kept_reward = r
             self._kl_scale = min(hi, 2.0 * self._kl_scale)
         else:
             self._kl_scale = max(lo, 0.5 * self._kl_scale)
@@ -424,6 +428,7 @@ class GaussNewton:
             "updates": np.array(self._updates), "prior_mean": self._prior_mean.copy(),
             "mean_rewards": np.array(self._mean_rewards, dtype=float),
             "kl_scale": np.array(self._kl_scale),
+            "kept_reward": np.array(self._kept_reward),
             "past_X": np.concatenate([x for x, _ in self._past]) if self._past else np.zeros((0, self.dim)),
             "past_E": np.concatenate([e for _, e in self._past]) if self._past else np.zeros((0, 0)),
             "past_n": np.array([len(x) for x, _ in self._past], dtype=np.int64),
@@ -444,6 +449,7 @@ class GaussNewton:
             prior_mean = np.asarray(st["prior_mean"], dtype=float)
             mean_rewards = [float(x) for x in np.atleast_1d(st["mean_rewards"])]
             kl_scale = float(st["kl_scale"])
+            kept_reward = float(st["kept_reward"])
             past_X = np.asarray(st["past_X"], dtype=float)
             past_E = np.asarray(st["past_E"], dtype=float)
             past_n = np.asarray(st["past_n"], dtype=np.int64)
@@ -461,6 +467,7 @@ class GaussNewton:
         self._updates = updates
         self._mean_rewards = mean_rewards
         self._kl_scale = kl_scale
+        self._kept_reward = kept_reward
         cuts = np.cumsum(past_n)[:-1]
         self._past = list(zip(np.split(past_X, cuts), np.split(past_E, cuts), strict=True)) if past_n.size else []
         self._before = None
