@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import tomllib
@@ -39,6 +40,18 @@ def test_help_of_every_command() -> None:
         assert opt in invoke("learn", "--help").stdout
     for opt in ("--seeds", "--ray", "--workers", "--method"):
         assert opt in invoke("bench", "--help").stdout
+
+
+def test_learn_help_names_every_method() -> None:
+    import typer.main
+
+    from dereps.learn.config import METHODS
+
+    cmd = typer.main.get_command(app).commands["learn"]  # type: ignore[attr-defined]
+    text = next(p.help for p in cmd.params if p.name == "method")
+    words = set(re.findall(r"[a-z][a-z+-]*", text))
+    missing = [m for m in METHODS if m not in words]
+    assert not missing, missing
 
 
 def test_version() -> None:

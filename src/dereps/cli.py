@@ -215,9 +215,11 @@ def learn(
     backend: Annotated[str, typer.Option(help="mujoco or kinematic.")] = "mujoco",
     method: Annotated[str | None, typer.Option(
         help="dereps, reps, reps+revisit, reps+expand, reps+buffer, reps+revisit+buffer, dereps-nolfd, "
-             "reps-nolfd, cmaes, prompt or promp-condition (LfD only: the demonstrations' ProMP "
-             "conditioned on the targets, no updates) (default: the task's [learn] method, else "
-             "dereps); explicit --revisit/--expand/--buffer/--lfd flags override it.")] = None,
+             "reps-nolfd, gauss-newton (a KL-bounded step on the task's error vector), cmaes, prompt "
+             "or promp-condition (LfD only: the demonstrations' ProMP conditioned on the targets, "
+             "no updates) (default: the task's [learn] method, else the kind's: "
+             "dereps.learn.DEFAULT_METHODS); explicit --revisit/--expand/--buffer/--lfd flags "
+             "override it.")] = None,
     seed: Annotated[int, typer.Option(help="Seeds every random draw.")] = 0,
     max_updates: Annotated[int | None, typer.Option(help="Most policy updates (>= 1).", show_default=_TASK_DEFAULT)] = None,
     rollouts: Annotated[int | None, typer.Option(help="Rollouts K per update (>= 2).", show_default=_TASK_DEFAULT)] = None,
