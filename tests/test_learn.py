@@ -204,7 +204,7 @@ WRITTEN_CONFIG = {
 #: Options added since: a config written before them loads with their defaults.
 ADDED_OPTIONS = {"cmaes_sigma0": 1.0, "cmaes_diagonal": True, "prompt_learning_rate": 0.2,
                  "prompt_sigma0": 1.0, "gn_cov_rate": 0.2, "gn_reuse": 0, "gn_trim": 4.0,
-                 "gn_trust_region": False}
+                 "gn_trust_region": False, "gn_weighting": "none"}
 
 
 def test_a_config_written_before_loads_and_is_written_back_the_same() -> None:
@@ -231,6 +231,11 @@ def test_the_baselines_hyperparameters_are_settable_and_checked() -> None:
     assert LearnConfig.from_json(p.to_json()) == p
     with pytest.raises(ConfigError, match="sigma0 must be finite and > 0"):
         cfg(optimizer="cmaes", revisit=False, expand=False, buffer=False, cmaes_sigma0=-1.0)
+    g = cfg(optimizer="gauss-newton", revisit=False, expand=False, buffer=False, rollouts=40,
+            gn_weighting="press")
+    assert g.baseline_config().weighting == "press"
+    with pytest.raises(ConfigError, match="valid weightings are: none, press"):
+        cfg(gn_weighting="r2")  # checked even when another method runs
     with pytest.raises(ConfigError, match="learning_rate must be finite and > 0"):
         cfg(optimizer="prompt", revisit=False, expand=False, buffer=False, prompt_learning_rate=0.0)
 

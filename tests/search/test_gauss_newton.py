@@ -10,7 +10,7 @@ import pytest
 
 from dereps.errors import CheckpointError, ConfigError, InvalidInputError, NonFiniteRewardError
 from dereps.search import Gaussian, GaussNewton, GaussNewtonConfig, Optimizer
-from dereps.search.gauss_newton import gauss_newton_step, step_kl
+from dereps.search.gauss_newton import gauss_newton_step, predictive_weights, step_kl
 
 
 def _linear(D: int = 12, R: int = 8, seed: int = 0):
@@ -140,6 +140,7 @@ def test_bad_input_is_refused_and_changes_nothing() -> None:
     (dict(trim=1.0), "trim must be > 1"),
     (dict(reference="best"), "valid references are: median, previous"),
     (dict(reuse=-1), "reuse must be an integer >= 0"),
+    (dict(weighting="r2"), "valid weightings are: none, press"),
 ])
 def test_config_errors_name_the_range(kw: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
@@ -232,3 +233,51 @@ def test_the_previous_reference_is_the_kept_mean_not_a_rejected_one() -> None:
         assert opt.tell_mean(reward) is kept
         if not kept:
             np.testing.assert_array_equal(opt.mean, before)
+
+
+def test_predictive_weights_know_a_linear_column_from_a_jump_and_from_noise() -> None:
+    """Q^2 is 1 for an exactly linear column, about 0 for noise, low for a step; equal to brute-force LOO."""
+    rng = np.random.default_rng(4)
+    Z = rng.standard_normal((60, 5))
+    A = np.hstack([np.ones((60, 1)), Z])
+    E = np.column_stack([Z @ rng.normal(size=5) + 1.0,           # linear
+                         rng.standard_normal(60),                 # noise
+                         40.0 * (Z[:, 0] > 0.3),                   # a contact's jump
+                         np.full(60, 2.0)])                       # constant
+    coef = np.linalg.lstsq(A, E, rcond=None)[0]
+    w = predictive_weights(A, E, coef)
+    assert w[0] == pytest.approx(1.0, abs=1e-9) and w[3] == 1.0
+    assert w[1] < 0.1 and w[2] < 0.8
+    # the closed form equals refitting without each row
+    loo = np.empty((60, 3))
+    for k in range(60):
+        m = np.arange(60) != k
+        c = np.linalg.lstsq(A[m], E[m, :3], rcond=None)[0]
+        loo[k] = E[k, :3] - A[k] @ c
+    ss = np.sum((E[:, :3] - E[:, :3].mean(axis=0)) ** 2, axis=0)
+    np.testing.assert_allclose(w[:3], np.clip(1 - np.sum(loo**2, axis=0) / ss, 0, 1), atol=1e-9)
+
+
+def test_press_weighting_ignores_an_unpredictable_component_and_keeps_a_linear_problem() -> None:
+    """A component that is pure noise moves the unweighted step, not the weighted one."""
+    A, b, prior = _linear(R=8)
+    cfg = GaussNewtonConfig(n_rollouts=40, mirrored=False, subspace_tol=1e-6, trim=np.inf)
+    W = GaussNewton(prior, cfg).ask(np.random.default_rng(5))
+    E = W @ A.T - b
+    noisy = np.column_stack([E, 30.0 * np.random.default_rng(6).standard_normal(40) + 20.0])
+    R = -np.sum(noisy**2, axis=1)
+    clean = GaussNewton(prior, dataclasses.replace(cfg, weighting="press"))
+    clean.tell(W, -np.sum(E**2, axis=1), residuals=E)
+    weighted = GaussNewton(prior, dataclasses.replace(cfg, weighting="press"))
+    weighted.tell(W, R, residuals=noisy)
+    plain = GaussNewton(prior, cfg)
+    plain.tell(W, R, residuals=noisy)
+    step = np.linalg.norm(clean.mean - prior.mean)
+    assert np.linalg.norm(weighted.mean - clean.mean) < 0.05 * step
+    assert np.linalg.norm(plain.mean - clean.mean) > 0.2 * step
+    # on the linear problem itself the weighted search still reaches the optimum
+    opt = GaussNewton(prior, GaussNewtonConfig(kl_bound=1.0, n_rollouts=40, subspace_tol=1e-6,
+                                               weighting="press"))
+    kls = _run(opt, A, b, 25)
+    assert max(kls) <= 1.0 * (1 + 1e-6)
+    assert np.linalg.norm(A @ opt.mean - b) < 1e-3 * np.linalg.norm(b)

@@ -69,7 +69,7 @@ OPTIONS = ("task", "backend", "optimizer", "seed", "max_updates", "rollouts", "k
            "expansion_factor", "expansion_threshold", "expansion_window", "buffer_mix",
            "buffer_capacity", "buffer_decay", "revisit_mode", "cov_floor", "threads",
            "cmaes_sigma0", "cmaes_diagonal", "prompt_learning_rate", "prompt_sigma0", "gn_cov_rate",
-           "gn_reuse", "gn_trim", "gn_trust_region")
+           "gn_reuse", "gn_trim", "gn_trust_region", "gn_weighting")
 
 _INTS = ("seed", "max_updates", "rollouts", "n_basis", "n_demos", "threads", "expansion_window",
          "buffer_capacity", "gn_reuse")
@@ -103,7 +103,7 @@ def _checked_options(v: dict[str, Any]) -> dict[str, Any]:
         if not isinstance(v[name], (bool, np.bool_)):
             raise ConfigError(f"{name} must be true or false, got {v[name]!r}")
         v[name] = bool(v[name])
-    for name in ("backend", "optimizer", "revisit_mode", "demos"):
+    for name in ("backend", "optimizer", "revisit_mode", "gn_weighting", "demos"):
         x = v[name]
         if not isinstance(x, str) and not (name == "demos" and x is None):
             raise ConfigError(f"{name} must be a string, got {x!r}")
@@ -201,10 +201,11 @@ class LearnConfig:
     prompt_learning_rate, prompt_sigma0 : float
         The PROMPT baseline's learning rate and exploration scale
         (:class:`~dereps.search.prompt.PROMPTConfig`).
-    gn_cov_rate, gn_reuse, gn_trim, gn_trust_region : float, int, float, bool
+    gn_cov_rate, gn_reuse, gn_trim, gn_trust_region, gn_weighting : float, int, float, bool, str
         The Gauss-Newton search's fraction of the posterior's covariance
-        shrink, earlier batches reused in its fit, trimming level and trust
-        region (:class:`~dereps.search.gauss_newton.GaussNewtonConfig`).
+        shrink, earlier batches reused in its fit, trimming level, trust
+        region and weighting of the error vector's components
+        (:class:`~dereps.search.gauss_newton.GaussNewtonConfig`).
 
     Attributes
     ----------
@@ -256,6 +257,7 @@ class LearnConfig:
     gn_reuse: int = 0
     gn_trim: float = 4.0
     gn_trust_region: bool = False
+    gn_weighting: str = "none"
     search: REPSConfig = field(init=False, repr=False, compare=False)
     expansion: ExpandedSearch = field(init=False, repr=False, compare=False)
     buffering: BufferConfig = field(init=False, repr=False, compare=False)
@@ -274,6 +276,11 @@ class LearnConfig:
             expand=expansion if self.expand else None, buffer=buffering if self.buffer else None,
         ))
         self.baseline_config()  # the baselines' configs check their own ranges
+        if self.optimizer != "gauss-newton":  # its options are checked even when another method runs
+            from dereps.search.gauss_newton import GaussNewtonConfig
+
+            GaussNewtonConfig(cov_rate=self.gn_cov_rate, reuse=self.gn_reuse, trim=self.gn_trim,
+                              weighting=self.gn_weighting)
 
     def baseline_config(self) -> Any:
         """The CMA-ES, PROMPT or Gauss-Newton config of this run (None for REPS and conditioning)."""
@@ -292,7 +299,8 @@ class LearnConfig:
 
             return GaussNewtonConfig(kl_bound=self.kl_bound, n_rollouts=self.rollouts,
                                      cov_rate=self.gn_cov_rate, reuse=self.gn_reuse,
-                                     trim=self.gn_trim, trust_region=self.gn_trust_region)
+                                     trim=self.gn_trim, trust_region=self.gn_trust_region,
+                                     weighting=self.gn_weighting)
         return None
 
     def reps_config(self, reward_reference: float = 0.0) -> REPSConfig:

@@ -88,10 +88,13 @@ from dereps.errors import CheckpointError, ConfigError, InvalidInputError, Unkno
 from dereps.search.base import UpdateDiagnostics, check_mean_reward, validate_batch
 from dereps.search.gaussian import Gaussian
 
-__all__ = ["GaussNewtonConfig", "GaussNewton", "gauss_newton_step", "step_kl", "REFERENCES"]
+__all__ = ["GaussNewtonConfig", "GaussNewton", "gauss_newton_step", "step_kl", "predictive_weights",
+           "REFERENCES", "WEIGHTINGS"]
 
 #: The trust region's references (:attr:`GaussNewtonConfig.reference`).
 REFERENCES = ("median", "previous")
+#: Weightings of the error vector's components in the step (:attr:`GaussNewtonConfig.weighting`).
+WEIGHTINGS = ("none", "press")
 
 
 @dataclass(frozen=True)
@@ -125,6 +128,11 @@ class GaussNewtonConfig:
         samples, or the reward of the previous mean.
     reuse : int
         Earlier batches whose rollouts also enter the fit (>= 0).
+    weighting : {"none", "press"}
+        ``"press"``: each component of the error vector enters the step
+        weighted by how well the linear model predicts it out of sample
+        (:func:`predictive_weights`), so a component the contacts make jump
+        does not steer the step; ``"none"``: all with weight 1.
     """
 
     kl_bound: float = 1.0
@@ -137,6 +145,7 @@ class GaussNewtonConfig:
     trim: float = 4.0
     reference: str = "median"
     reuse: int = 0
+    weighting: str = "none"
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.kl_bound) and self.kl_bound > 0):
@@ -157,6 +166,8 @@ class GaussNewtonConfig:
             raise UnknownNameError("reference", self.reference, REFERENCES)
         if isinstance(self.reuse, bool) or int(self.reuse) != self.reuse or self.reuse < 0:
             raise ConfigError(f"reuse must be an integer >= 0, got {self.reuse}")
+        if self.weighting not in WEIGHTINGS:
+            raise UnknownNameError("weighting", self.weighting, WEIGHTINGS)
 
 
 def step_kl(s: NDArray[np.float64], ur0: NDArray[np.float64], eta: float,
@@ -234,6 +245,35 @@ def gauss_newton_step(r0: ArrayLike, J: ArrayLike, kl_bound: float, cov_rate: fl
     eta = float(np.exp(hi))  # the side where KL <= eps
     kl, coef, c = step_kl(s, ur0, eta, cov_rate)
     return V @ coef, V, c, eta, kl
+
+
+def predictive_weights(A: NDArray[np.float64], E: NDArray[np.float64],
+                       coef: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Leave-one-out predictive power ``Q^2`` of each column of an OLS fit, in ``[0, 1]``.
+
+    ``Q^2_i = 1 - PRESS_i / SS_i`` with ``PRESS_i = sum_k (e_ki / (1 - h_k))^2``
+    (the leave-one-out residuals of column ``i``, ``h`` the leverages of
+    ``A``) and ``SS_i`` the column's variance about its mean, times ``N``.
+    A column the linear model does not predict (a contact's jump) gets 0, a
+    linear one 1; a constant column 1.
+
+    Parameters
+    ----------
+    A : ndarray, shape (N, p)
+        Design matrix of the fit.
+    E : ndarray, shape (N, R)
+        Fitted values.
+    coef : ndarray, shape (p, R)
+        The least-squares coefficients.
+    """
+    Q, _ = np.linalg.qr(A)
+    h = np.minimum(np.sum(Q**2, axis=1), 1.0 - 1e-9)  # leverages
+    loo = (E - A @ coef) / (1.0 - h)[:, None]
+    press = np.sum(loo**2, axis=0)
+    ss = np.sum((E - E.mean(axis=0)) ** 2, axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q2 = np.where(ss > 0, 1.0 - press / ss, 1.0)
+    return np.clip(q2, 0.0, 1.0)
 
 
 #: Range of the trust region's scale of the KL bound.
@@ -362,6 +402,9 @@ class GaussNewton:
         A = np.hstack([np.ones((Z.shape[0], 1)), Z])
         coef = np.linalg.lstsq(A, Ef, rcond=None)[0]  # (1 + d, R)
         r0, J = coef[0], coef[1:].T                           # (R,), (R, d)
+        if self.config.weighting == "press":
+            w = predictive_weights(A, Ef, coef)
+            r0, J = np.sqrt(w) * r0, np.sqrt(w)[:, None] * J
         bound = self.config.kl_bound * (self._kl_scale if self.config.trust_region else 1.0)
         m, V, c, eta, kl = gauss_newton_step(r0, J, bound, self.config.cov_rate)
         BV = B @ V
