@@ -30,14 +30,16 @@ BASE = dict(kl_bound=2.0, cov_rate=0.2, trust_region=False, trim=4.0)
 
 
 def _value(text: str) -> object:
-    """``true``/``false``, an integer or a number."""
+    """``true``/``false``, an integer, a number or a name (``weighting=press``)."""
     t = text.strip().lower()
     if t in ("true", "false"):
         return t == "true"
-    try:
-        return int(t)
-    except ValueError:
-        return float(t)
+    for kind in (int, float):
+        try:
+            return kind(t)
+        except ValueError:
+            pass
+    return t
 
 
 def _setting(text: str) -> dict[str, object]:
