@@ -172,6 +172,26 @@ def test_state_round_trip_gives_the_same_next_update(tmp_path: Path, reuse: int)
         c.set_state({k: v for k, v in st.items() if k != "cov"})
 
 
+@pytest.mark.parametrize("trust_region", [False, True])
+def test_a_state_from_before_kept_reward_resumes_without_the_trust_region(trust_region: bool) -> None:
+    """Without a trust region the kept mean's reward is the latest one: the resume is exact."""
+    A, b, prior = _linear()
+    config = GaussNewtonConfig(n_rollouts=20, trust_region=trust_region, reference="previous")
+    a = GaussNewton(prior, config)
+    _run(a, A, b, 3)
+    old = {k: v for k, v in a.get_state().items() if k != "kept_reward"}
+    c = GaussNewton(prior, config)
+    if trust_region:
+        with pytest.raises(CheckpointError, match="kept_reward.*start it again"):
+            c.set_state(old)
+        return
+    c.set_state(old)
+    assert c.get_state()["kept_reward"] == a.get_state()["kept_reward"]
+    _run(a, A, b, 2, seed=9)
+    _run(c, A, b, 2, seed=9)
+    np.testing.assert_array_equal(a.mean, c.mean)
+
+
 def test_a_rollout_far_outside_the_basin_is_trimmed_from_the_fit() -> None:
     """One sample with a jump in its errors (a peg caught on an edge) does not move the step."""
     A, b, prior = _linear(R=8)

@@ -483,7 +483,9 @@ class GaussNewton:
         Raises
         ------
         CheckpointError
-            Missing keys, other shapes, or another prior.
+            Missing keys, other shapes, or another prior.  A state without
+            ``kept_reward`` (written before it existed) is accepted when the
+            trust region is off, where it equals the latest mean reward.
         """
         try:
             mean = np.asarray(st["mean"], dtype=float)
@@ -492,7 +494,17 @@ class GaussNewton:
             prior_mean = np.asarray(st["prior_mean"], dtype=float)
             mean_rewards = [float(x) for x in np.atleast_1d(st["mean_rewards"])]
             kl_scale = float(st["kl_scale"])
-            kept_reward = float(st["kept_reward"])
+            if "kept_reward" in st:
+                kept_reward = float(st["kept_reward"])
+            elif not self.config.trust_region:
+                # a state written before it was recorded: without a trust region every
+                # mean is kept, so the kept mean's reward is the latest one reported
+                kept_reward = mean_rewards[-1] if mean_rewards else -np.inf
+            else:
+                raise CheckpointError(
+                    "GaussNewton state lacks 'kept_reward' (written by an earlier dereps); "
+                    "a trust-region run cannot resume from it: start it again, or resume "
+                    "without the trust region")
             past_X = np.asarray(st["past_X"], dtype=float)
             past_E = np.asarray(st["past_E"], dtype=float)
             past_n = np.asarray(st["past_n"], dtype=np.int64)
