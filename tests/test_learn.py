@@ -451,6 +451,24 @@ def test_resume_needs_a_checkpoint_and_the_same_config(tmp_path: Path) -> None:
         learn(cfg(max_updates=2, rollouts=17), out, resume=True)
 
 
+def test_a_checkpoint_written_before_an_option_existed_resumes_with_its_default(tmp_path: Path) -> None:
+    from dereps.checkpoint import load_checkpoint, save_checkpoint
+
+    out, whole = tmp_path / "run", tmp_path / "whole"
+    learn(cfg(max_updates=2), out, figures=False)
+    ref = learn(cfg(max_updates=3), whole, figures=False)
+    state, meta = load_checkpoint(out / "checkpoint.npz")
+    del meta["config"]["gn_weighting"]  # as an earlier dereps wrote it
+    save_checkpoint(out / "checkpoint.npz", state, meta)
+    res = learn(cfg(max_updates=3), out, resume=True, figures=False)
+    assert res.updates == ref.updates == 3
+    assert (out / "history.csv").read_bytes() == (whole / "history.csv").read_bytes()
+    meta["config"]["gn_weighting"] = "press"  # a value that differs is still refused
+    save_checkpoint(out / "checkpoint.npz", state, meta)
+    with pytest.raises(DerepsError, match=r"different configuration \(gn_weighting\)"):
+        learn(cfg(max_updates=4), out, resume=True, figures=False)
+
+
 def test_gauss_newton_learns_from_the_error_vectors_and_resumes_to_the_same_run(tmp_path: Path) -> None:
     gn = dict(optimizer="gauss-newton", revisit=False, expand=False, buffer=False, rollouts=60,
               kl_bound=2.0)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 from collections.abc import Mapping
@@ -14,7 +15,7 @@ from dereps.checkpoint import load_checkpoint, previous_path
 from dereps.errors import (
     CheckpointError,
 )
-from dereps.learn.config import LearnConfig
+from dereps.learn.config import OPTIONS, LearnConfig
 
 __all__ = ["load_resume_state", "check_meta"]
 
@@ -41,7 +42,10 @@ def load_resume_state(ckpt_path: Path, config: LearnConfig) -> tuple[dict[str, n
     free = {"threads", "max_updates"}
     free |= {"task"} if "task_sha256" in meta else set()
     free |= {"demos"} if "demos_sha256" in meta else set()
-    saved = {k: v for k, v in meta["config"].items() if k not in free}
+    # an option added since the checkpoint was written has its default there
+    added = {f.name: f.default for f in dataclasses.fields(LearnConfig)
+             if f.name in OPTIONS and f.name not in meta["config"]}
+    saved = {k: v for k, v in {**added, **meta["config"]}.items() if k not in free}
     now = {k: v for k, v in config.to_json().items() if k not in free}
     if saved != now:
         diff = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
