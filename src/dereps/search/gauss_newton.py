@@ -262,7 +262,7 @@ def predictive_weights(A: NDArray[np.float64], E: NDArray[np.float64],
     A : ndarray, shape (N, p)
         Design matrix of the fit.
     E : ndarray, shape (N, R)
-        Fitted values.
+        The data fitted, one column per component.
     coef : ndarray, shape (p, R)
         The least-squares coefficients.
     """
