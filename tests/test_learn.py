@@ -204,7 +204,8 @@ WRITTEN_CONFIG = {
 #: Options added since: a config written before them loads with their defaults.
 ADDED_OPTIONS = {"cmaes_sigma0": 1.0, "cmaes_diagonal": True, "prompt_learning_rate": 0.2,
                  "prompt_sigma0": 1.0, "gn_cov_rate": 0.2, "gn_reuse": 0, "gn_trim": 4.0,
-                 "gn_trust_region": False, "gn_weighting": "none"}
+                 "gn_trust_region": False, "gn_weighting": "none", "gn_sampling": "full",
+                 "search_pos_std": 0.0, "search_rot_std": 0.0, "search_spacing": 0.5}
 
 
 def test_a_config_written_before_loads_and_is_written_back_the_same() -> None:
@@ -238,6 +239,39 @@ def test_the_baselines_hyperparameters_are_settable_and_checked() -> None:
         cfg(gn_weighting="r2")  # checked even when another method runs
     with pytest.raises(ConfigError, match="learning_rate must be finite and > 0"):
         cfg(optimizer="prompt", revisit=False, expand=False, buffer=False, prompt_learning_rate=0.0)
+    with pytest.raises(ConfigError, match="valid samplings are: full, subspace"):
+        cfg(gn_sampling="diagonal")
+    with pytest.raises(ConfigError, match="search_spacing must be a number"):
+        cfg(search_spacing="wide")
+    with pytest.raises(ConfigError, match="pos_std must be finite and >= 0"):
+        cfg(search_pos_std=-1e-3)
+
+
+def test_only_reps_bounds_its_kl_step_by_log_k() -> None:
+    """REPS's eps < log K comes from its K sample weights; the Gauss-Newton step has no such limit."""
+    with pytest.raises(ConfigError, match=r"must be in \(0, log K\)"):
+        cfg(kl_bound=5.0, rollouts=40)
+    g = cfg(optimizer="gauss-newton", revisit=False, expand=False, buffer=False, rollouts=40,
+            kl_bound=12.0)
+    assert g.search is None and g.baseline_config().kl_bound == 12.0
+    with pytest.raises(ConfigError, match="kl_bound must be > 0"):
+        cfg(optimizer="gauss-newton", revisit=False, expand=False, buffer=False, kl_bound=-1.0)
+    with pytest.raises(ConfigError, match="not REPS"):
+        g.reps_config()
+
+
+def test_the_search_space_adds_the_task_covariance_to_the_prior() -> None:
+    from dereps.learn.build import build_skill
+    from dereps.search_space import task_covariance
+
+    plain = cfg(task="grasp", optimizer="gauss-newton", revisit=False, expand=False, buffer=False,
+                rollouts=40)
+    shaped = dataclasses.replace(plain, search_pos_std=2e-3, search_rot_std=5e-3)
+    skill, _, _, p0 = build_skill(plain)
+    _, _, _, p1 = build_skill(shaped)
+    np.testing.assert_array_equal(p0.mean, p1.mean)
+    np.testing.assert_allclose(p1.cov - p0.cov, task_covariance(skill.promp, skill.task, shaped.search_space),
+                               rtol=0, atol=1e-15)
 
 
 def test_the_config_composes_the_search_configs() -> None:

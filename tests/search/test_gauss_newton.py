@@ -301,3 +301,40 @@ def test_press_weighting_ignores_an_unpredictable_component_and_keeps_a_linear_p
     kls = _run(opt, A, b, 25)
     assert max(kls) <= 1.0 * (1 + 1e-6)
     assert np.linalg.norm(A @ opt.mean - b) < 1e-3 * np.linalg.norm(b)
+
+
+def test_subspace_sampling_varies_only_the_searched_directions() -> None:
+    """Samples are mu +- B z: their deviations lie in span(B), mirrored, with B B^T's covariance."""
+    rng = np.random.default_rng(4)
+    D = 10
+    U = np.linalg.qr(rng.normal(size=(D, D)))[0]
+    lam = np.r_[np.full(3, 1.0), np.full(D - 3, 1e-9)]  # three real directions, a tiny regulariser
+    prior = Gaussian(rng.normal(size=D), (U * lam) @ U.T)
+    gn = GaussNewton(prior, GaussNewtonConfig(n_rollouts=4000, sampling="subspace"))
+    X = gn.ask(np.random.default_rng(5))
+    E = X - prior.mean
+    P = U[:, 3:]  # the directions below subspace_tol
+    assert np.max(np.abs(E @ P)) < 1e-12
+    np.testing.assert_allclose(E[:2000], -E[2000:], atol=0)
+    np.testing.assert_allclose(E.T @ E / 4000, (U[:, :3] * lam[:3]) @ U[:, :3].T, atol=0.08)
+    full = GaussNewton(prior, GaussNewtonConfig(n_rollouts=4000)).ask(np.random.default_rng(5))
+    assert np.max(np.abs((full - prior.mean) @ P)) > 1e-5  # the full draw does vary them
+
+
+def test_subspace_sampling_solves_the_linear_problem() -> None:
+    A, b, prior = _linear()
+    gn = GaussNewton(prior, GaussNewtonConfig(kl_bound=2.0, n_rollouts=40, sampling="subspace"))
+    rng = np.random.default_rng(6)
+    for _ in range(25):
+        X = gn.ask(rng)
+        R = X @ A.T - b
+        gn.tell(X, -np.sum(R**2, axis=1), R)
+    w_ls = np.linalg.lstsq(A, b, rcond=None)[0]
+    # the minimum-norm-in-the-prior's-metric solution: any solution has zero residual here
+    assert np.linalg.norm(A @ gn.mean - b) < 1e-6 * np.linalg.norm(b)
+    assert np.linalg.norm(A @ w_ls - b) < 1e-9
+
+
+def test_an_unknown_sampling_is_refused_with_the_valid_ones() -> None:
+    with pytest.raises(ConfigError, match="valid samplings are: full, subspace"):
+        GaussNewtonConfig(sampling="diag")

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from dereps.rotations import quat_from_axis_angle, rotate
+from dereps.rotations import quat_conjugate, quat_from_axis_angle, rotate
 from dereps.sim.rollout import Rollout
 from dereps.tasks.reward import evaluate, interp_at
 from dereps.tasks.spec import load_task
@@ -243,8 +243,14 @@ def test_grasp_reward_sees_a_board_that_rolls_in_level_grippers() -> None:
     frac = late.sum() / mask.sum()
     assert ev.metrics["attitude_max_rad"][1] == pytest.approx(th, rel=1e-6)
     assert ev.metrics["attitude_mean_rad"][1] == pytest.approx(frac * th, rel=1e-6)
-    # end-effector terms are zero (level, and the board was level at the start)
-    expected = np.exp(-att.rate * (frac * th**2 + th**2))
+    # end-effector terms are zero (level, and the board was level at the start); the
+    # grippers, which did not turn, are displaced in the board's frame: a slip
+    slip_sq = 0.0
+    for a in (0, 1):
+        local = rotate(quat_conjugate(oq[1, mask, 0]), ro.ee_pos[1, mask, a] - op[1, mask, 0])
+        slip_sq += float(np.mean(np.sum((local - local[0]) ** 2, axis=-1)))
+    assert slip_sq > 0
+    expected = np.exp(-att.rate * (frac * th**2 + th**2) - task.reward_rate * slip_sq)
     assert ev.rewards[1] == pytest.approx(expected, rel=1e-9)
     assert ev.rewards[1] < ev.rewards[0] == pytest.approx(1.0)
     assert not ev.success[1]
@@ -269,6 +275,13 @@ def test_a_board_that_slips_in_one_gripper_fails(slip: float, ok: bool) -> None:
     assert ev.metrics["grip_slip_m"][0] == pytest.approx(moved, rel=1e-9)
     assert ev.metrics["attitude_max_rad"][0] == pytest.approx(0.0, abs=1e-12)
     assert bool(ev.success[0]) is ok
+    # the reward scores the slip like a position error: w * mean_t |d(t)|^2
+    ee_held = ee.copy()
+    ee_held[0, mask, 1, 1] -= slip * ramp[mask]
+    held = evaluate(task, _with(ro, object_pos=op, ee_pos=ee_held))
+    d = slip * (ramp[mask] - ramp[mask][0])
+    assert held.metrics["grip_slip_m"][0] == pytest.approx(0.0, abs=1e-12)
+    assert ev.rewards[0] / held.rewards[0] == pytest.approx(np.exp(-task.reward_rate * np.mean(d**2)), rel=1e-9)
 
 
 def test_grasp_eq33_form_keeps_only_the_papers_terms() -> None:

@@ -21,6 +21,7 @@ from dereps.learn.config import LearnConfig
 from dereps.limits import check_learning
 from dereps.promp import GaussianBasis, ProMP
 from dereps.search import Gaussian
+from dereps.search_space import task_covariance
 from dereps.skill import Skill, broad_prior, synthesize_demos
 from dereps.tasks.reach import check_reachable
 from dereps.tasks.reward import check_thresholds
@@ -49,7 +50,9 @@ def build_skill(
         reference of the shape metrics).
     demos : tuple of Demonstration
     prior : Gaussian
-        The initial search distribution (LfD prior, or the broad prior).
+        The initial search distribution (LfD prior, or the broad prior),
+        with the task-shaped search space's covariance added where the
+        config asks for it (:mod:`dereps.search_space`).
     """
     from dereps.demos.io import load_demonstrations
     from dereps.sim.backend import make_backend
@@ -97,7 +100,10 @@ def build_skill(
     else:
         p0, q0 = rig.initial_tcp()
         prior_promp = broad_prior(task, p0, q0, n_basis=config.n_basis)
-    return Skill(task, prior_promp, backend), promp, demos, Gaussian(prior_promp.mean, prior_promp.cov)
+    cov = prior_promp.cov
+    if config.search_space.active:  # the task-shaped search space (dereps.search_space)
+        cov = cov + task_covariance(prior_promp, task, config.search_space)
+    return Skill(task, prior_promp, backend), promp, demos, Gaussian(prior_promp.mean, cov)
 
 
 def check_timing(task: TaskSpec) -> None:

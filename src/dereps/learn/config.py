@@ -20,6 +20,7 @@ from dereps.errors import (
 )
 from dereps.limits import check_counts
 from dereps.search import REPS, BufferConfig, ExpandedSearch, Gaussian, Optimizer, REPSConfig
+from dereps.search_space import SearchSpace
 from dereps.tasks.spec import load_task
 
 __all__ = ["LearnConfig", "METHODS", "SWITCHES", "OPTIMIZERS", "OPTIONS", "config_for_method",
@@ -69,12 +70,14 @@ OPTIONS = ("task", "backend", "optimizer", "seed", "max_updates", "rollouts", "k
            "expansion_factor", "expansion_threshold", "expansion_window", "buffer_mix",
            "buffer_capacity", "buffer_decay", "revisit_mode", "cov_floor", "threads",
            "cmaes_sigma0", "cmaes_diagonal", "prompt_learning_rate", "prompt_sigma0", "gn_cov_rate",
-           "gn_reuse", "gn_trim", "gn_trust_region", "gn_weighting")
+           "gn_reuse", "gn_trim", "gn_trust_region", "gn_weighting", "gn_sampling", "search_pos_std",
+           "search_rot_std", "search_spacing")
 
 _INTS = ("seed", "max_updates", "rollouts", "n_basis", "n_demos", "threads", "expansion_window",
          "buffer_capacity", "gn_reuse")
 _FLOATS = ("kl_bound", "expansion_factor", "expansion_threshold", "buffer_mix", "buffer_decay",
-           "cov_floor", "cmaes_sigma0", "prompt_learning_rate", "prompt_sigma0", "gn_cov_rate", "gn_trim")
+           "cov_floor", "cmaes_sigma0", "prompt_learning_rate", "prompt_sigma0", "gn_cov_rate", "gn_trim",
+           "search_pos_std", "search_rot_std", "search_spacing")
 _BOOLS = ("revisit", "expand", "buffer", "lfd", "stop_at_threshold", "cmaes_diagonal", "gn_trust_region")
 
 
@@ -103,7 +106,7 @@ def _checked_options(v: dict[str, Any]) -> dict[str, Any]:
         if not isinstance(v[name], (bool, np.bool_)):
             raise ConfigError(f"{name} must be true or false, got {v[name]!r}")
         v[name] = bool(v[name])
-    for name in ("backend", "optimizer", "revisit_mode", "gn_weighting", "demos"):
+    for name in ("backend", "optimizer", "revisit_mode", "gn_weighting", "gn_sampling", "demos"):
         x = v[name]
         if not isinstance(x, str) and not (name == "demos" and x is None):
             raise ConfigError(f"{name} must be a string, got {x!r}")
@@ -201,19 +204,27 @@ class LearnConfig:
     prompt_learning_rate, prompt_sigma0 : float
         The PROMPT baseline's learning rate and exploration scale
         (:class:`~dereps.search.prompt.PROMPTConfig`).
-    gn_cov_rate, gn_reuse, gn_trim, gn_trust_region, gn_weighting : float, int, float, bool, str
+    gn_cov_rate, gn_reuse, gn_trim, gn_trust_region, gn_weighting, gn_sampling
         The Gauss-Newton search's fraction of the posterior's covariance
-        shrink, earlier batches reused in its fit, trimming level, trust
-        region and weighting of the error vector's components
+        shrink (float), earlier batches reused in its fit (int), trimming
+        level (float), trust region (bool), weighting of the error vector's
+        components and where it samples (str)
         (:class:`~dereps.search.gauss_newton.GaussNewtonConfig`).
+    search_pos_std, search_rot_std, search_spacing : float
+        The task-shaped search space (:mod:`dereps.search_space`): prior
+        variance added around the task's key instants, m and rad of
+        trajectory standard deviation, and the instants' spacing, s (both
+        std 0: the demonstrations' prior unchanged).  Every method searches it.
 
     Attributes
     ----------
-    search : REPSConfig
+    search : REPSConfig or None
         The search the options make: ``kl_bound``, ``rollouts``,
         ``cov_floor``, ``revisit``, ``revisit_mode``, with :attr:`expansion`
         and :attr:`buffering` where ``expand``/``buffer`` are on (the
         expansion's ``reference`` is 0 here; :meth:`reps_config` sets the task's).
+        None for an optimiser other than REPS (or conditioning, which holds
+        its distribution in one).
     expansion : ExpandedSearch
         ``expansion_factor``, ``expansion_threshold``, ``expansion_window``
         (built, so checked, when ``expand`` is off too: the run records them).
@@ -258,7 +269,11 @@ class LearnConfig:
     gn_trim: float = 4.0
     gn_trust_region: bool = False
     gn_weighting: str = "none"
-    search: REPSConfig = field(init=False, repr=False, compare=False)
+    gn_sampling: str = "full"
+    search_pos_std: float = 0.0
+    search_rot_std: float = 0.0
+    search_spacing: float = 0.5
+    search: REPSConfig | None = field(init=False, repr=False, compare=False)
     expansion: ExpandedSearch = field(init=False, repr=False, compare=False)
     buffering: BufferConfig = field(init=False, repr=False, compare=False)
 
@@ -270,17 +285,24 @@ class LearnConfig:
         buffering = BufferConfig(self.buffer_mix, self.buffer_capacity, decay=self.buffer_decay)
         object.__setattr__(self, "expansion", expansion)
         object.__setattr__(self, "buffering", buffering)
+        # REPS's epsilon < log K is its own (weights on K samples); the others check their kl_bound
         object.__setattr__(self, "search", REPSConfig(
             kl_bound=self.kl_bound, n_rollouts=self.rollouts, cov_floor=self.cov_floor,
             revisit=self.revisit, revisit_mode=self.revisit_mode,
             expand=expansion if self.expand else None, buffer=buffering if self.buffer else None,
-        ))
+        ) if self.optimizer in ("reps", "condition") else None)
         self.baseline_config()  # the baselines' configs check their own ranges
         if self.optimizer != "gauss-newton":  # its options are checked even when another method runs
             from dereps.search.gauss_newton import GaussNewtonConfig
 
             GaussNewtonConfig(cov_rate=self.gn_cov_rate, reuse=self.gn_reuse, trim=self.gn_trim,
-                              weighting=self.gn_weighting)
+                              weighting=self.gn_weighting, sampling=self.gn_sampling)
+        _ = self.search_space  # checks its ranges
+
+    @property
+    def search_space(self) -> SearchSpace:
+        """The task-shaped search space of this run (:mod:`dereps.search_space`)."""
+        return SearchSpace(self.search_pos_std, self.search_rot_std, self.search_spacing)
 
     def baseline_config(self) -> Any:
         """The CMA-ES, PROMPT or Gauss-Newton config of this run (None for REPS and conditioning)."""
@@ -300,7 +322,7 @@ class LearnConfig:
             return GaussNewtonConfig(kl_bound=self.kl_bound, n_rollouts=self.rollouts,
                                      cov_rate=self.gn_cov_rate, reuse=self.gn_reuse,
                                      trim=self.gn_trim, trust_region=self.gn_trust_region,
-                                     weighting=self.gn_weighting)
+                                     weighting=self.gn_weighting, sampling=self.gn_sampling)
         return None
 
     def reps_config(self, reward_reference: float = 0.0) -> REPSConfig:
@@ -310,6 +332,8 @@ class LearnConfig:
         (:attr:`TaskSpec.reward_supremum`), the reference of expanded
         search's stall test.
         """
+        if self.search is None:
+            raise ConfigError(f"optimizer {self.optimizer!r} is not REPS; it has no REPSConfig")
         expand = self.search.expand
         return replace(self.search, expand=None if expand is None else replace(
             expand, reference=reward_reference))

@@ -52,7 +52,13 @@ as REPS's does.  ``r0`` and ``J`` are the ordinary least-squares fit of
 rollouts are NaN and left out); samples are mirrored pairs ``mu +- B z``
 (``mirrored``), so the fit of ``J`` is not biased by the curvature of
 ``r`` and ``r0`` is the mean of each pair.  The directions outside the
-subspace keep their covariance.
+subspace keep their covariance.  With ``sampling = "subspace"`` the samples
+vary only the searched directions: the others then add no unmodelled
+spread to the rollouts' errors, which matters when the subspace is not the
+demonstrations' alone (:mod:`dereps.search_space` adds directions with a
+few millimetres of variance; the rest of the weight space still has the
+regulariser's, which summed over hundreds of directions blurs a
+sub-milliradian error the model is fitted to).
 
 ``cov_rate`` (in ``(0, 1]``) scales ``c`` before ``eta`` is solved: below 1
 the covariance shrinks more slowly than the posterior (1), so the KL budget
@@ -89,12 +95,14 @@ from dereps.search.base import UpdateDiagnostics, check_mean_reward, validate_ba
 from dereps.search.gaussian import Gaussian
 
 __all__ = ["GaussNewtonConfig", "GaussNewton", "gauss_newton_step", "step_kl", "predictive_weights",
-           "REFERENCES", "WEIGHTINGS"]
+           "REFERENCES", "WEIGHTINGS", "SAMPLINGS"]
 
 #: The trust region's references (:attr:`GaussNewtonConfig.reference`).
 REFERENCES = ("median", "previous")
 #: Weightings of the error vector's components in the step (:attr:`GaussNewtonConfig.weighting`).
 WEIGHTINGS = ("none", "press")
+#: Where the samples are drawn (:attr:`GaussNewtonConfig.sampling`).
+SAMPLINGS = ("full", "subspace")
 
 
 @dataclass(frozen=True)
@@ -133,6 +141,11 @@ class GaussNewtonConfig:
         weighted by how well the linear model predicts it out of sample
         (:func:`predictive_weights`), so a component the contacts make jump
         does not steer the step; ``"none"``: all with weight 1.
+    sampling : {"full", "subspace"}
+        ``"full"``: samples from the whole search distribution;
+        ``"subspace"``: only along the searched directions ``B`` (the
+        samples vary nothing the model leaves out, so the fit sees no
+        noise from the other directions, and the step does not move them).
     """
 
     kl_bound: float = 1.0
@@ -146,6 +159,7 @@ class GaussNewtonConfig:
     reference: str = "median"
     reuse: int = 0
     weighting: str = "none"
+    sampling: str = "full"
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.kl_bound) and self.kl_bound > 0):
@@ -168,6 +182,8 @@ class GaussNewtonConfig:
             raise ConfigError(f"reuse must be an integer >= 0, got {self.reuse}")
         if self.weighting not in WEIGHTINGS:
             raise UnknownNameError("weighting", self.weighting, WEIGHTINGS)
+        if self.sampling not in SAMPLINGS:
+            raise UnknownNameError("sampling", self.sampling, SAMPLINGS)
 
 
 def step_kl(s: NDArray[np.float64], ur0: NDArray[np.float64], eta: float,
@@ -341,17 +357,18 @@ class GaussNewton:
         """``n`` (default ``K``) samples of the search distribution, shape ``(n, D)``.
 
         With ``mirrored`` (and an even ``n``), rows ``i`` and ``i + n / 2``
-        are ``mu + e`` and ``mu - e``.
+        are ``mu + e`` and ``mu - e``.  With ``sampling = "subspace"``,
+        ``e = B z`` with ``z ~ N(0, I_d)``.
         """
         n = self.config.n_rollouts if n is None else int(n)
         if n < 1:
             raise InvalidInputError(f"n must be >= 1, got {n}")
-        L = self._dist.chol
+        L = self._basis() if self.config.sampling == "subspace" else self._dist.chol
         if self.config.mirrored and n % 2 == 0:
-            E = rng.standard_normal((n // 2, self.dim)) @ L.T
+            E = rng.standard_normal((n // 2, L.shape[1])) @ L.T
             E = np.concatenate([E, -E])
         else:
-            E = rng.standard_normal((n, self.dim)) @ L.T
+            E = rng.standard_normal((n, L.shape[1])) @ L.T
         return self._dist.mean + E
 
     def tell(self, samples: ArrayLike, rewards: ArrayLike,

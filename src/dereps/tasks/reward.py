@@ -39,7 +39,8 @@ against the pose its dock targets imply (``object_error_m``,
 Grasping, ``form = "board"`` (the default: Eq. 33 plus the board terms the task needs)::
 
     r = exp(-( w_att * (sum_a mean_t theta_a(t)^2 + mean_t phi(t)^2 + max_t phi(t)^2)
-             + w * (sum_targets ||x_d - x_arm||^2 + ||x_goal - x_board(end)||^2) ))
+             + w * (sum_targets ||x_d - x_arm||^2 + ||x_goal - x_board(end)||^2
+                    + sum_a mean_t ||s_a(t)||^2) ))
 
 with ``t`` over the transport, where ``theta_a(t)`` is the geodesic angle
 (NOTES.md: not a difference of Euler angles) between the desired board
@@ -49,7 +50,12 @@ transport): the two terms of Eq. 33.  ``phi(t)`` is the measured attitude
 error of the board itself (the ``attitude_*_rad`` metrics), a term the task
 needs beyond Eq. 33: with real contacts (MuJoCo) the board rolls in the
 grippers when they are at different heights although both end-effectors
-stay level; its maximum is the success criterion.  ``form = "eq33"`` keeps
+stay level; its maximum is the success criterion.  ``s_a(t)`` is gripper
+``a``'s slip: its TCP's displacement in the board's frame since the start
+of the transport (``grip_slip_m`` is its largest norm), scored like a
+position error, so a search that may move each hand on its own (the
+task-shaped search space, :mod:`dereps.search_space`) is told that
+straining or sliding the board costs.  ``form = "eq33"`` keeps
 only the paper's terms:
 ``exp(-(w_att * sum_a mean_t theta_a(t)^2 + w * sum_targets ||x_d - x_arm||^2))``.
 
@@ -309,6 +315,18 @@ def grip_slip(task: TaskSpec, rollout: Rollout) -> NDArray[np.float64]:
     The TCP of every arm that grasps the attitude object, expressed in the
     object's frame, against where it was at the start of the transport.
     """
+    slip = np.zeros(rollout.n_samples)
+    for d in _slip_vectors(task, rollout):
+        slip = np.maximum(slip, np.linalg.norm(d, axis=-1).max(axis=1))
+    return slip
+
+
+def _slip_vectors(task: TaskSpec, rollout: Rollout) -> list[NDArray[np.float64]]:
+    """Each gripping arm's TCP displacement in the carried object's frame, m, (K, G_t, 3) each.
+
+    Over the transport (``[attitude]`` window), from where the TCP held the
+    object at the window's first step.
+    """
     att = task.attitude
     if att is None:
         raise TaskFileError(f"task {task.name!r} has no [attitude] (no carried object)")
@@ -317,11 +335,11 @@ def grip_slip(task: TaskSpec, rollout: Rollout) -> NDArray[np.float64]:
     oi = rollout.object_index(att.object)
     p = rollout.object_pos[:, mask, oi]        # (K, G_t, 3)
     q_inv = quat_conjugate(rollout.object_quat[:, mask, oi])
-    slip = np.zeros(rollout.n_samples)
+    out = []
     for a in sorted({g.arm for g in task.scene.grasps if g.obj == att.object}):
         local = rotate(q_inv, rollout.ee_pos[:, mask, a] - p)  # (K, G_t, 3) TCP in the object frame
-        slip = np.maximum(slip, np.linalg.norm(local - local[:, :1], axis=-1).max(axis=1))
-    return slip
+        out.append(local - local[:, :1])
+    return out
 
 
 def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
@@ -416,18 +434,25 @@ def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
             implied = quat_multiply(ee[:, mask], rel[:, None])
             theta_sq += np.mean(quat_angle(att.quat, implied) ** 2, axis=1)
             res.append(np.sqrt(att.rate / n_t) * quat_log(quat_multiply(q_d_inv, implied)).reshape(K, -1))
-        metrics["grip_slip_m"] = grip_slip(task, rollout)
+        slips = _slip_vectors(task, rollout)
+        metrics["grip_slip_m"] = np.zeros(K)
+        for d in slips:
+            metrics["grip_slip_m"] = np.maximum(metrics["grip_slip_m"], np.linalg.norm(d, axis=-1).max(axis=1))
         if task.reward_form == "eq33":
             expo = att.rate * theta_sq + task.reward_rate * sq  # Eq. (33)
         else:
             # The board itself: with real contacts it rolls in the grippers when they
             # are at different heights, which the end-effector attitudes do not show.
             theta_sq += np.mean(dev**2, axis=1) + metrics["attitude_max_rad"] ** 2
-            expo = att.rate * theta_sq + task.reward_rate * (sq + metrics["goal_error_m"] ** 2)
+            # The grips: a TCP that moves on the board over the transport (slips, or
+            # strains the board against the other gripper) is scored like a position error.
+            slip_sq = sum((np.mean(np.sum(d**2, axis=-1), axis=1) for d in slips), np.zeros(K))
+            expo = att.rate * theta_sq + task.reward_rate * (sq + metrics["goal_error_m"] ** 2 + slip_sq)
             board = quat_log(quat_multiply(q_d_inv, obj_q[:, mask]))  # (K, G_t, 3)
             worst = board[np.arange(K), np.argmax(dev, axis=1)]       # (K, 3) at the largest tilt
             res += [np.sqrt(att.rate / n_t) * board.reshape(K, -1), np.sqrt(att.rate) * worst,
                     np.sqrt(task.reward_rate) * (goal - att.goal)]
+            res += [np.sqrt(task.reward_rate / n_t) * d.reshape(K, -1) for d in slips]
         rewards = np.exp(-expo) - penalty  # Eq. (33)
         res.append(penalty_res)
 

@@ -68,7 +68,8 @@ LEARN_KEYS: dict[str, str] = {
     "buffer_decay": "float", "revisit_mode": "str", "cov_floor": "float",
     "cmaes_sigma0": "float", "cmaes_diagonal": "bool", "prompt_learning_rate": "float",
     "prompt_sigma0": "float", "gn_cov_rate": "float", "gn_reuse": "int", "gn_trim": "float",
-    "gn_trust_region": "bool", "gn_weighting": "str",
+    "gn_trust_region": "bool", "gn_weighting": "str", "gn_sampling": "str",
+    "search_pos_std": "float", "search_rot_std": "float", "search_spacing": "float",
 }
 RIG_LAYOUTS = ("dual_panda", "space")
 #: How a recorded demonstration's time maps onto the task's duration (``[demonstrations] timing``).
