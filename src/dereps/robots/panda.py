@@ -42,6 +42,9 @@ All poses are in the **arm base frame** (link 0); quaternions are
 
 from __future__ import annotations
 
+import functools
+import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -393,6 +396,62 @@ def _dls_step(
     return dq
 
 
+_IKLoop = Callable[..., tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]
+
+
+@functools.cache
+def _fast_ik() -> _IKLoop | None:
+    """The compiled loop of :func:`ik_trajectory`, or None to run :func:`_ik_numpy`.
+
+    The compiled loop (:mod:`dereps.robots._ik_numba`) is used when numba is
+    installed (the ``fast`` extra) and the environment variable
+    ``DEREPS_NUMBA`` is not ``0``; both are read once per process.
+    """
+    if os.environ.get("DEREPS_NUMBA", "1").strip() == "0":
+        return None
+    try:
+        from dereps.robots import _ik_numba
+    except ImportError:
+        return None
+
+    def run(
+        pos: NDArray[np.float64],
+        quat: NDArray[np.float64],
+        q0: NDArray[np.float64],
+        q_rest: NDArray[np.float64],
+        *,
+        lam02: float,
+        iters_first: int,
+        iters_per_step: int,
+        iters_extra: int,
+        k_null: float,
+        max_task: float,
+        max_joint: float,
+        tol_pos: float,
+        tol_rot: float,
+        extrapolate: bool,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """As :func:`_ik_numpy` (same arguments and results), compiled."""
+        n, G = pos.shape[:2]
+        out = np.empty((n, G, N_JOINTS))
+        pos_err = np.empty((n, G))
+        rot_err = np.empty((n, G))
+        _ik_numba.ik_rows(
+            pos, quat, np.ascontiguousarray(q0), q_rest,
+            np.array(Q_MIN), np.array(Q_MAX), np.array(DH_A), np.array(DH_D), _CA, _SA,
+            float(_C_HAND), float(_S_HAND), float(_D_TCP),
+            float(lam02), int(iters_first), int(iters_per_step), int(iters_extra),
+            float(k_null), float(max_task), float(max_joint),
+            np.array([(1e-3 * tol_pos) ** 2, (1e-3 * tol_rot) ** 2]),
+            np.array([(0.1 * tol_pos) ** 2, (0.1 * tol_rot) ** 2]),
+            np.array([(3.0 * tol_pos) ** 2, (3.0 * tol_rot) ** 2]),
+            bool(extrapolate), out, pos_err, rot_err,
+        )
+        return out, pos_err, rot_err
+
+    return run
+
+
 @dataclass(frozen=True, eq=False)
 class IKResult:
     """Solution of a batch of IK trajectories.
@@ -484,11 +543,19 @@ def ik_trajectory(
     more at step 1, which has no extrapolation yet), plus up to
     ``iters_extra`` iterations for the rows that needed clamping, whose error
     was clipped by the trust region or started beyond 3 tolerances (a plain
-    Newton step from a guess within a few mm is accurate to ~1e-5 m).  The
-    Python loop runs over time steps and iterations only; everything else is
-    vectorised over the leading (batch) dimensions.  Whether a row takes
-    part in an optional iteration depends on its own error only (the others
-    are frozen), so a sample's result does not depend on the rest of the batch.
+    Newton step from a guess within a few mm is accurate to ~1e-5 m).
+    Whether a row takes part in an optional iteration depends on its own
+    error only (the others are frozen), so a sample's result does not depend
+    on the rest of the batch.
+
+    Two implementations run this loop.  The reference is numpy: a Python
+    loop over time steps and iterations, everything else vectorised over
+    the leading (batch) dimensions.  When numba is installed (the ``fast``
+    extra) a compiled loop runs the same algorithm row by row instead (it
+    is much faster for batches of a few hundred rows, where numpy's per-call
+    overhead dominates); it differs from the reference at rounding level only
+    (it solves the 6 x 6 damped system by Cholesky rather than LU).  Set the
+    environment variable ``DEREPS_NUMBA=0`` to run the reference.
 
     Parameters
     ----------
@@ -585,15 +652,80 @@ def ik_trajectory(
     tol_rot = _positive("tol_rot", tol_rot)
 
     n = int(np.prod(lead, dtype=int))
+    options = dict(
+        lam02=lam02, iters_first=iters_first, iters_per_step=iters_per_step,
+        iters_extra=iters_extra, k_null=k_null, max_task=max_task, max_joint=max_joint,
+        tol_pos=tol_pos, tol_rot=tol_rot, extrapolate=bool(extrapolate),
+    )
+    args = (
+        np.ascontiguousarray(pos_a.reshape(n, G, 3)),
+        np.ascontiguousarray(quat_a.reshape(n, G, 4)),
+        np.clip(q0.reshape(n, N_JOINTS), Q_MIN, Q_MAX),
+        np.ascontiguousarray(qr.reshape(n, N_JOINTS)),
+    )
+    fast = _fast_ik()
+    q_out, pos_err, rot_err = (_ik_numpy if fast is None else fast)(*args, **options)
+    ok = np.all((pos_err <= tol_pos) & (rot_err <= tol_rot), axis=-1)
+    return IKResult(
+        q=q_out.reshape(lead + (G, N_JOINTS)),
+        pos_error=pos_err.reshape(lead + (G,)),
+        rot_error=rot_err.reshape(lead + (G,)),
+        ok=ok.reshape(lead),
+    )
+
+
+def _ik_numpy(
+    pos: NDArray[np.float64],
+    quat: NDArray[np.float64],
+    q0: NDArray[np.float64],
+    q_rest: NDArray[np.float64],
+    *,
+    lam02: float,
+    iters_first: int,
+    iters_per_step: int,
+    iters_extra: int,
+    k_null: float,
+    max_task: float,
+    max_joint: float,
+    tol_pos: float,
+    tol_rot: float,
+    extrapolate: bool,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The loop of :func:`ik_trajectory` in numpy, vectorised over rows (the reference).
+
+    Parameters
+    ----------
+    pos : ndarray, shape (n, G, 3)
+        Target TCP positions, m.
+    quat : ndarray, shape (n, G, 4)
+        Target unit quaternions (w, x, y, z).
+    q0 : ndarray, shape (n, 7)
+        Initial joints of step 0, rad, within the limits.
+    q_rest : ndarray, shape (n, 7)
+        Posture of the null-space term, rad.
+    lam02, iters_first, iters_per_step, iters_extra, k_null, max_task, max_joint,
+    tol_pos, tol_rot, extrapolate
+        The validated options of :func:`ik_trajectory` (``lam02`` is the
+        squared constant damping, ``k_null`` the null-space gain, ``max_task``
+        and ``max_joint`` the trust region).
+
+    Returns
+    -------
+    q : ndarray, shape (n, G, 7)
+        Solutions, rad.
+    pos_error, rot_error : ndarray, shape (n, G)
+        Their residuals, m and rad.
+    """
+    n, G = pos.shape[:2]
     # time-major copies: every per-step slice below is contiguous
-    p_t = np.ascontiguousarray(pos_a.reshape(n, G, 3).transpose(1, 0, 2))  # (G, n, 3)
-    q_t = np.ascontiguousarray(quat_a.reshape(n, G, 4).transpose(1, 0, 2))  # (G, n, 4)
+    p_t = np.ascontiguousarray(pos.transpose(1, 0, 2))  # (G, n, 3)
+    q_t = np.ascontiguousarray(quat.transpose(1, 0, 2))  # (G, n, 4)
     R_t = quat_to_matrix(q_t)  # (G, n, 3, 3), once for the whole trajectory
-    q = np.clip(q0.reshape(n, N_JOINTS), Q_MIN, Q_MAX)
+    q = q0
     # limits broadcast to (n, 7) once: same-shape ufuncs are ~3x faster for small n
     qmin = np.ascontiguousarray(np.broadcast_to(Q_MIN, q.shape))
     qmax = np.ascontiguousarray(np.broadcast_to(Q_MAX, q.shape))
-    q_rest_flat = qr.reshape(n, N_JOINTS)
+    q_rest_flat = q_rest
     out = np.empty((G, n, N_JOINTS))
     e = np.empty((n, 2, 3))  # task error: [position m; rotation vector rad]
     J = np.empty((n, 6, N_JOINTS))
@@ -668,13 +800,8 @@ def ik_trajectory(
     R_tf = R_t.reshape(G * n, 3, 3)
     for i in range(0, G * n, _CHUNK):
         rot_err[i : i + _CHUNK] = _rot_angle(R_tf[i : i + _CHUNK], R_fk[i : i + _CHUNK])
-    pos_err = pos_err.reshape(G, n).T
-    rot_err = rot_err.reshape(G, n).T
-    out = out.transpose(1, 0, 2)
-    ok = np.all((pos_err <= tol_pos) & (rot_err <= tol_rot), axis=-1)
-    return IKResult(
-        q=np.ascontiguousarray(out).reshape(lead + (G, N_JOINTS)),
-        pos_error=np.ascontiguousarray(pos_err).reshape(lead + (G,)),
-        rot_error=np.ascontiguousarray(rot_err).reshape(lead + (G,)),
-        ok=ok.reshape(lead),
+    return (
+        np.ascontiguousarray(out.transpose(1, 0, 2)),
+        np.ascontiguousarray(pos_err.reshape(G, n).T),
+        np.ascontiguousarray(rot_err.reshape(G, n).T),
     )
