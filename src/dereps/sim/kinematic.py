@@ -54,12 +54,19 @@ Pipeline of :meth:`KinematicBackend.execute`
    base is simulated by the MuJoCo backend.
 
 Everything is vectorised over samples and arms; Python loops run over time
-steps, substeps, objects and grasp events only.
+steps, substeps, objects and grasp events only.  With numba installed (the
+``fast`` extra) the IK and the tracking model run compiled loops instead;
+the tracking kernel reproduces the numpy reference bit for bit, the IK to
+rounding (see :func:`dereps.robots.panda.ik_trajectory`).  Set
+``DEREPS_NUMBA=0`` to run the numpy reference.
 """
 
 from __future__ import annotations
 
+import functools
+import os
 import time as _time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -208,6 +215,9 @@ class KinematicBackend:
                 f"joint_target must be finite with shape (..., {t.size}, 7), got {r.shape}"
             )
         r = np.clip(np.moveaxis(r, -2, 0), Q_MIN, Q_MAX)  # (G, ..., 7): contiguous steps
+        grid = _fast_track_grid()
+        if grid is not None:
+            return self._track_compiled(grid, t, r)
         q = r[0].copy()
         qd = np.zeros_like(q)
         q_out = np.empty_like(r)
@@ -221,6 +231,35 @@ class KinematicBackend:
             q_out[g] = q
             qd_out[g] = qd
         return np.moveaxis(q_out, 0, -2), np.moveaxis(qd_out, 0, -2)
+
+    def _track_compiled(
+        self, grid: Callable[..., None], t: NDArray[np.float64], r: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`track` by the compiled kernel; ``r`` is (G, ..., 7), clipped.
+
+        The substep and lag factor of each interval are computed as
+        :func:`track_interval` computes them, so the result is the same.
+        """
+        G = t.size
+        rows = np.ascontiguousarray(r).reshape(G, r[0].size)  # (G, m), m = 0 allowed
+        q_out = np.empty_like(rows)
+        qd_out = np.empty_like(rows)
+        q_out[0] = rows[0]
+        qd_out[0] = 0.0
+        h = np.empty(max(G - 1, 0))
+        k_lag = np.empty_like(h)
+        for g in range(1, G):
+            hg = (t[g] - t[g - 1]) / self.substeps
+            h[g - 1] = hg
+            k_lag[g - 1] = -np.expm1(-hg / self.tau) / hg
+        limits = [
+            np.ascontiguousarray(a).reshape(-1) for a in joint_limit_arrays(r.shape[1:])
+        ]
+        grid(q_out, qd_out, rows, h, k_lag, self.substeps, *limits)
+        return (
+            np.moveaxis(q_out.reshape(r.shape), 0, -2),
+            np.moveaxis(qd_out.reshape(r.shape), 0, -2),
+        )
 
     # ------------------------------------------------------------------ execution
 
@@ -475,6 +514,33 @@ def joint_limit_arrays(shape: tuple[int, ...]) -> tuple[NDArray[np.float64], ...
     return vmax, -vmax, amax, qmax, qmin
 
 
+@functools.cache
+def _fast_track() -> Callable[..., None] | None:
+    """The compiled :func:`track_interval` kernel, or None to run the numpy reference.
+
+    The kernel (:mod:`dereps.sim._track_numba`) is used when numba is
+    installed (the ``fast`` extra) and the environment variable
+    ``DEREPS_NUMBA`` is not ``0``; both are read once per process.
+    """
+    if os.environ.get("DEREPS_NUMBA", "1").strip() == "0":
+        return None
+    try:
+        from dereps.sim._track_numba import track_rows
+    except ImportError:
+        return None
+    return track_rows
+
+
+@functools.cache
+def _fast_track_grid() -> Callable[..., None] | None:
+    """The compiled grid loop of :meth:`KinematicBackend.track`, or None (see :func:`_fast_track`)."""
+    if _fast_track() is None:
+        return None
+    from dereps.sim._track_numba import track_grid
+
+    return track_grid
+
+
 def track_interval(
     q: NDArray[np.float64],
     qd: NDArray[np.float64],
@@ -514,12 +580,26 @@ def track_interval(
     Notes
     -----
     Not validated (the callers validate): this is the inner loop of every
-    kinematic rollout.
+    kinematic rollout.  With numba installed, a compiled kernel
+    (:mod:`dereps.sim._track_numba`) does the same operations element by
+    element, with the same result to the last bit; it needs ``q`` and ``qd``
+    C-contiguous float64 (otherwise this numpy code runs).
     """
     vmax, vmin, amax, qmax, qmin = joint_limit_arrays(q.shape) if limits is None else limits
     S = substeps
     h = dt / S
     k_lag = -np.expm1(-h / tau) / h  # (1 - exp(-h/tau)) / h, 1/s
+    fast = _fast_track()
+    if fast is not None and all(a.flags.c_contiguous and a.dtype == np.float64 for a in (q, qd)):
+        # the kernel writes through flat views of q and qd
+        fast(
+            q.reshape(-1), qd.reshape(-1),
+            np.ascontiguousarray(r_prev, dtype=float).reshape(-1),
+            np.ascontiguousarray(r_next, dtype=float).reshape(-1),
+            float(h), float(k_lag), int(S),
+            *(np.ascontiguousarray(a).reshape(-1) for a in (vmax, vmin, amax, qmax, qmin)),
+        )
+        return
     ah = amax * h  # rad/s per substep
     # can a joint come within braking range of a limit during this step?
     # (b(d) < QD_MAX needs d < QD_MAX (QD_MAX + a h) / (2 a); add one step of travel)
