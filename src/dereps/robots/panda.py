@@ -212,11 +212,49 @@ def fk(q: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     ------
     InvalidInputError
         If ``q`` does not end in 7 or is not finite.
+
+    Notes
+    -----
+    With numba installed (the ``fast`` extra) a compiled loop does the numpy
+    code's operations row by row, which is faster for large batches such as
+    a kinematic rollout's; ``DEREPS_NUMBA=0`` runs the numpy code.
     """
     q = _check_q(q)
-    p, R = _tcp_chunked(q.reshape(-1, N_JOINTS))
+    rows = q.reshape(-1, N_JOINTS)
+    fast = _fast_fk()
+    if fast is None:
+        p, R = _tcp_chunked(rows)
+        quat = matrix_to_quat(R)
+    else:
+        p, quat = fast(rows)
     lead = q.shape[:-1]
-    return p.reshape(lead + (3,)), matrix_to_quat(R).reshape(lead + (4,))
+    return p.reshape(lead + (3,)), quat.reshape(lead + (4,))
+
+
+@functools.cache
+def _fast_fk() -> Callable[[NDArray[np.float64]], tuple[NDArray, NDArray]] | None:
+    """The compiled :func:`fk` of joint rows (n, 7), or None to run the numpy reference.
+
+    Chosen as :func:`_fast_ik` is: numba installed and ``DEREPS_NUMBA`` not ``0``.
+    """
+    if os.environ.get("DEREPS_NUMBA", "1").strip() == "0":
+        return None
+    try:
+        from dereps.robots import _panda_numba
+    except ImportError:
+        return None
+
+    def run(rows: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+        """TCP positions (n, 3) m and quaternions (n, 4), ``w >= 0``, of joints (n, 7)."""
+        pos = np.empty((rows.shape[0], 3))
+        quat = np.empty((rows.shape[0], 4))
+        _panda_numba.fk_rows(
+            np.ascontiguousarray(rows), np.array(DH_A), np.array(DH_D), _CA, _SA,
+            float(_C_HAND), float(_S_HAND), float(_D_TCP), pos, quat,
+        )
+        return pos, quat
+
+    return run
 
 
 def fk_frames(q: ArrayLike) -> NDArray[np.float64]:
@@ -403,14 +441,14 @@ _IKLoop = Callable[..., tuple[NDArray[np.float64], NDArray[np.float64], NDArray[
 def _fast_ik() -> _IKLoop | None:
     """The compiled loop of :func:`ik_trajectory`, or None to run :func:`_ik_numpy`.
 
-    The compiled loop (:mod:`dereps.robots._ik_numba`) is used when numba is
+    The compiled loop (:mod:`dereps.robots._panda_numba`) is used when numba is
     installed (the ``fast`` extra) and the environment variable
     ``DEREPS_NUMBA`` is not ``0``; both are read once per process.
     """
     if os.environ.get("DEREPS_NUMBA", "1").strip() == "0":
         return None
     try:
-        from dereps.robots import _ik_numba
+        from dereps.robots import _panda_numba
     except ImportError:
         return None
 
@@ -436,7 +474,7 @@ def _fast_ik() -> _IKLoop | None:
         out = np.empty((n, G, N_JOINTS))
         pos_err = np.empty((n, G))
         rot_err = np.empty((n, G))
-        _ik_numba.ik_rows(
+        _panda_numba.ik_rows(
             pos, quat, np.ascontiguousarray(q0), q_rest,
             np.array(Q_MIN), np.array(Q_MAX), np.array(DH_A), np.array(DH_D), _CA, _SA,
             float(_C_HAND), float(_S_HAND), float(_D_TCP),

@@ -1,11 +1,12 @@
-"""The compiled IK loop (numba, the ``fast`` extra) against the numpy reference.
+"""The compiled IK loop and FK (numba, the ``fast`` extra) against the numpy reference.
 
-:func:`dereps.robots.panda.ik_trajectory` runs a compiled loop when numba is
-installed; the numpy loop is the reference.  Both run the same algorithm, so
-on well-conditioned batches they agree to rounding: here within 1e-9 rad on a
-seeded batch that clamps joints at their limits, hits the trust region, runs
-the extra iterations of hard rows and starts beyond the large-angle branch of
-the rotation error.
+:func:`dereps.robots.panda.ik_trajectory` and :func:`~dereps.robots.panda.fk`
+run compiled code when numba is installed; the numpy code is the reference.
+The IK runs the same algorithm, so on well-conditioned batches the two agree
+to rounding: here within 1e-9 rad on a seeded batch that clamps joints at
+their limits, hits the trust region, runs the extra iterations of hard rows
+and starts beyond the large-angle branch of the rotation error.  The FK does
+the reference's operations one by one (within a few ulps).
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from dereps.robots.panda import Q_HOME, Q_MAX, Q_MIN, fk, ik_trajectory
 from dereps.rotations import quat_angle, quat_exp, quat_multiply
 
 needs_numba = pytest.mark.skipif(panda._fast_ik() is None, reason="numba is not installed")
+
+TOL_FK = 1e-14  # m, and quaternion components: a few ulps
 
 TOL_Q = 1e-9  # rad
 TOL_RESIDUAL = 1e-9  # m and rad: residuals move with q
@@ -48,9 +51,10 @@ def hard_batch(seed: int, K: int = 24, G: int = 40) -> tuple[np.ndarray, np.ndar
 
 
 def reference(monkeypatch: pytest.MonkeyPatch, *args, **kw) -> panda.IKResult:
-    """``ik_trajectory`` by the numpy loop."""
+    """``ik_trajectory`` by the numpy loop (and numpy FK)."""
     with monkeypatch.context() as m:
         m.setattr(panda, "_fast_ik", lambda: None)
+        m.setattr(panda, "_fast_fk", lambda: None)
         return ik_trajectory(*args, **kw)
 
 
@@ -103,6 +107,22 @@ def test_compiled_ik_handles_unreachable_targets_as_the_reference(
     assert not fast.ok[0]
 
 
+@needs_numba
+def test_compiled_fk_equals_the_numpy_reference(monkeypatch: pytest.MonkeyPatch) -> None:
+    # joints beyond the limits too: every branch of Shepperd's method, both signs of w
+    rng = np.random.default_rng(21)
+    q = rng.uniform(Q_MIN - 1.0, Q_MAX + 1.0, (3, 500, 7))
+    q[0, :5] = 0.0  # the stretched posture: exact zeros and ones in the rotation
+    pos, quat = fk(q)
+    with monkeypatch.context() as m:
+        m.setattr(panda, "_fast_fk", lambda: None)
+        pos_ref, quat_ref = fk(q)
+    assert pos.shape == (3, 500, 3) and quat.shape == (3, 500, 4)
+    np.testing.assert_allclose(pos, pos_ref, rtol=0, atol=TOL_FK)
+    np.testing.assert_allclose(quat, quat_ref, rtol=0, atol=TOL_FK)
+    assert np.all(quat[..., 0] >= 0)
+
+
 @pytest.mark.parametrize("compiled", [True, False])
 def test_a_row_does_not_depend_on_the_batch_on_either_path(
     monkeypatch: pytest.MonkeyPatch, compiled: bool
@@ -111,6 +131,7 @@ def test_a_row_does_not_depend_on_the_batch_on_either_path(
         pytest.skip("numba is not installed")
     if not compiled:
         monkeypatch.setattr(panda, "_fast_ik", lambda: None)
+        monkeypatch.setattr(panda, "_fast_fk", lambda: None)
     pos, quat, q0 = hard_batch(14)
     batch = ik_trajectory(pos, quat, q0)
     for k in (0, 10, 16):
@@ -128,14 +149,17 @@ def test_the_numpy_loop_runs_without_numba_or_when_disabled(
         with monkeypatch.context() as m:
             m.setenv("DEREPS_NUMBA", "0")
             panda._fast_ik.cache_clear()
-            assert panda._fast_ik() is None
+            panda._fast_fk.cache_clear()
+            assert panda._fast_ik() is None and panda._fast_fk() is None
         with monkeypatch.context() as m:
             m.setitem(sys.modules, "numba", None)  # import numba raises ImportError
-            m.delitem(sys.modules, "dereps.robots._ik_numba", raising=False)
-            m.delattr(dereps.robots, "_ik_numba", raising=False)
+            m.delitem(sys.modules, "dereps.robots._panda_numba", raising=False)
+            m.delattr(dereps.robots, "_panda_numba", raising=False)
             panda._fast_ik.cache_clear()
-            assert panda._fast_ik() is None
+            panda._fast_fk.cache_clear()
+            assert panda._fast_ik() is None and panda._fast_fk() is None
             res = ik_trajectory(pos[None, None], quat[None, None], Q_HOME)
             np.testing.assert_array_equal(res.q, expected.q)
     finally:
         panda._fast_ik.cache_clear()
+        panda._fast_fk.cache_clear()

@@ -1,14 +1,16 @@
-"""Compiled fast path of :func:`dereps.robots.panda.ik_trajectory` (needs numba).
+"""Compiled fast paths of :mod:`dereps.robots.panda` (needs numba): IK and TCP FK.
 
-The numpy implementation in :mod:`dereps.robots.panda` is the reference:
-this module runs the same algorithm (the same chain, error, damping, trust
-region, clamping and iteration schedule, operation by operation) row by row
-in compiled loops instead of vectorised over rows, which removes numpy's
-per-call overhead on small arrays.  Two things differ at rounding level
-only: the 6 x 6 system ``(J J^T + lambda^2 I) x = r`` is solved by Cholesky
-(the reference calls LAPACK's LU solver), and sums of products may be
-rounded in another order.  A row's result never depends on the other rows
-(each row is a separate loop).
+The numpy implementation in :mod:`dereps.robots.panda` is the reference.
+:func:`ik_rows` runs the same algorithm as
+:func:`~dereps.robots.panda.ik_trajectory` (the same chain, error, damping,
+trust region, clamping and iteration schedule, operation by operation) row
+by row in compiled loops instead of vectorised over rows, which removes
+numpy's per-call overhead on small arrays; :func:`fk_rows` is
+:func:`~dereps.robots.panda.fk`.  Two things differ at rounding level only:
+the 6 x 6 system ``(J J^T + lambda^2 I) x = r`` is solved by Cholesky (the
+reference calls LAPACK's LU solver), and sums of products and the sine and
+cosine may be rounded differently.  A row's result never depends on the
+other rows (each row is a separate loop).
 
 Importing this module imports numba; :mod:`dereps.robots.panda` imports it
 lazily and falls back to numpy when numba is missing.
@@ -125,11 +127,11 @@ def _log_parts(R_t, tcp, v):  # pragma: no cover
 
 
 @njit(cache=True, error_model="numpy")
-def _rot_error_big(q_t, tcp, v):  # pragma: no cover
-    """``quat_log(q_t * conj(matrix_to_quat(R_c)))`` into ``v`` (large angles).
+def _matrix_quat(tcp):  # pragma: no cover
+    """Unit quaternion (w, x, y, z), ``w >= 0``, of the TCP rotation (columns ``tcp[0:3]``).
 
-    As :func:`dereps.rotations.matrix_to_quat` (Shepperd's branch selection),
-    :func:`~dereps.rotations.quat_multiply` and :func:`~dereps.rotations.quat_log`.
+    As :func:`dereps.rotations.matrix_to_quat` (Shepperd's branch selection)
+    of ``R_c[b, k] = tcp[k, b]``.
     """
     m00, m11, m22 = tcp[0, 0], tcp[1, 1], tcp[2, 2]
     r21, r12 = tcp[1, 2], tcp[2, 1]  # R_c[2, 1], R_c[1, 2]
@@ -156,6 +158,17 @@ def _rot_error_big(q_t, tcp, v):  # pragma: no cover
     w, x, y, z = w / nq, x / nq, y / nq, z / nq
     if w < 0:
         w, x, y, z = -w, -x, -y, -z
+    return w, x, y, z
+
+
+@njit(cache=True, error_model="numpy")
+def _rot_error_big(q_t, tcp, v):  # pragma: no cover
+    """``quat_log(q_t * conj(matrix_to_quat(R_c)))`` into ``v`` (large angles).
+
+    As :func:`dereps.rotations.matrix_to_quat`, :func:`~dereps.rotations.quat_multiply`
+    and :func:`~dereps.rotations.quat_log`.
+    """
+    w, x, y, z = _matrix_quat(tcp)
     # conj(q_c) and a * b, a = q_t
     bw, bx, by, bz = w, -x, -y, -z
     aw, ax, ay, az = q_t[0], q_t[1], q_t[2], q_t[3]
@@ -379,3 +392,33 @@ def ik_rows(
             _quat_matrix(q_t[r, g], R_t)
             sn, tr = _log_parts(R_t, tcp, v)
             rot_err[r, g] = math.atan2(sn, tr - 1.0)
+
+
+@njit(cache=True, error_model="numpy")
+def fk_rows(q, dh_a, dh_d, ca, sa, c_hand, s_hand, d_tcp, pos, quat):  # pragma: no cover
+    """TCP poses of joint rows, as :func:`dereps.robots.panda.fk`.
+
+    Parameters
+    ----------
+    q : ndarray, shape (n, 7)
+        Joint angles, rad.
+    dh_a, dh_d, ca, sa, c_hand, s_hand, d_tcp
+        As for :func:`ik_rows`.
+    pos : ndarray, shape (n, 3)
+        Written: TCP positions, m.
+    quat : ndarray, shape (n, 4)
+        Written: TCP orientations (w, x, y, z), ``w >= 0``.
+    """
+    zs = np.empty((7, 3))
+    ps = np.empty((7, 3))
+    tcp = np.empty((4, 3))
+    for r in range(q.shape[0]):
+        _chain(q[r], dh_a, dh_d, ca, sa, c_hand, s_hand, d_tcp, zs, ps, tcp)
+        pos[r, 0] = tcp[3, 0]
+        pos[r, 1] = tcp[3, 1]
+        pos[r, 2] = tcp[3, 2]
+        w, x, y, z = _matrix_quat(tcp)
+        quat[r, 0] = w
+        quat[r, 1] = x
+        quat[r, 2] = y
+        quat[r, 3] = z
