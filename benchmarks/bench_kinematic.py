@@ -3,7 +3,10 @@
 Single-threaded (BLAS/OpenMP threads pinned to 1 before numpy is imported).
 The command is a smooth random pose trajectory within ~10 cm / 0.3 rad of
 the dual-Panda home poses (4 s, as the assembly task).  Prints the median of
-``--repeats`` runs of the whole ``execute`` and of the IK alone.
+``--repeats`` runs of the whole ``execute``, of its IK and tracking stages
+(``info["ik_time_s"]``, ``info["track_time_s"]``) and of the IK alone, and
+whether the compiled (numba) or the numpy path ran (``DEREPS_NUMBA=0``
+selects numpy).
 
 Usage::
 
@@ -22,7 +25,7 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from dereps.robots import Rig  # noqa: E402
+from dereps.robots import Rig, panda  # noqa: E402
 from dereps.rotations import quat_exp, quat_multiply  # noqa: E402
 from dereps.sim.kinematic import KinematicBackend  # noqa: E402
 from dereps.sim.rollout import PoseCommand  # noqa: E402
@@ -75,12 +78,21 @@ def main() -> None:
     cmd = make_command(rig, args.K, args.G, np.random.default_rng(0))
     K, G, A = cmd.pos.shape[:3]
 
-    t_exec = median_ms(lambda: backend.execute(cmd), args.repeats)
+    stages: list[tuple[float, float]] = []
+
+    def run() -> None:
+        ro = backend.execute(cmd)
+        stages.append((ro.info["ik_time_s"], ro.info["track_time_s"]))
+
+    t_exec = median_ms(run, args.repeats)
+    t_stage_ik, t_track = (1e3 * float(x) for x in np.median(stages[1:], axis=0))
     t_ik = median_ms(lambda: rig.ik_trajectory(cmd.pos, cmd.quat), args.repeats)
     ro = backend.execute(cmd)
+    fast = getattr(panda, "_fast_ik", lambda: None)() is not None
     print(
-        f"kinematic backend: K={K} G={G} A={A}: {t_exec:.1f} ms/batch "
-        f"({1e3 * K / t_exec:.0f} rollouts/s)"
+        f"kinematic backend ({'compiled, numba' if fast else 'numpy'}): K={K} G={G} A={A}: "
+        f"{t_exec:.1f} ms/batch ({1e3 * K / t_exec:.0f} rollouts/s); medians of "
+        f"{args.repeats}: ik {t_stage_ik:.1f} ms, tracking {t_track:.1f} ms"
     )
     print(
         f"  IK alone:        K={K} G={G} A={A}: {t_ik:.1f} ms/batch "
