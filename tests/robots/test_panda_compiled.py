@@ -21,7 +21,7 @@ from dereps.robots import panda
 from dereps.robots.panda import Q_HOME, Q_MAX, Q_MIN, fk, ik_trajectory
 from dereps.rotations import quat_angle, quat_exp, quat_multiply
 
-needs_numba = pytest.mark.skipif(panda._fast_ik() is None, reason="numba is not installed")
+needs_numba = pytest.mark.skipif(panda._fast_ik() is None, reason="numba is not installed or DEREPS_NUMBA=0")
 
 TOL_FK = 1e-14  # m, and quaternion components: a few ulps
 
@@ -128,7 +128,7 @@ def test_a_row_does_not_depend_on_the_batch_on_either_path(
     monkeypatch: pytest.MonkeyPatch, compiled: bool
 ) -> None:
     if compiled and panda._fast_ik() is None:
-        pytest.skip("numba is not installed")
+        pytest.skip("numba is not installed or DEREPS_NUMBA=0")
     if not compiled:
         monkeypatch.setattr(panda, "_fast_ik", lambda: None)
         monkeypatch.setattr(panda, "_fast_fk", lambda: None)

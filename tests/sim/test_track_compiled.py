@@ -17,7 +17,7 @@ from dereps.sim import kinematic
 from dereps.sim.kinematic import KinematicBackend, track_interval
 from dereps.sim.scene import Scene
 
-pytestmark = pytest.mark.skipif(kinematic._fast_track() is None, reason="numba is not installed")
+pytestmark = pytest.mark.skipif(kinematic._fast_track() is None, reason="numba is not installed or DEREPS_NUMBA=0")
 
 
 def numpy_only(m: pytest.MonkeyPatch) -> None:
