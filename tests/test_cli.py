@@ -179,8 +179,9 @@ def _write(p: Path, text: str) -> Path:
 BAD = [
     (["learn", "--rollouts", "1"], "rollouts (K) must be an integer >= 2, got 1"),
     (["learn", "--method", "dereps", "--kl-bound", "0"], "kl_bound (epsilon) must be in (0, log K) = (0, 4.605) for K = 100, got 0.0"),
-    (["learn", "--kl-bound", "4.7"], "must be in (0, log K)"),
-    (["learn", "--rollouts", "10", "--kl-bound", "2.31"], "(0, 2.303) for K = 10"),
+    (["learn", "--method", "reps", "--kl-bound", "4.7"], "must be in (0, log K)"),
+    (["learn", "--method", "dereps", "--rollouts", "10", "--kl-bound", "2.31"], "(0, 2.303) for K = 10"),
+    (["learn", "--kl-bound", "-1"], "kl_bound must be > 0, got -1.0"),
     (["learn", "--n-basis", "1"], "n_basis (basis functions per DoF) must be an integer >= 2, got 1"),
     (["learn", "--max-updates", "0"], "max_updates must be an integer >= 1, got 0"),
     (["learn", "--seed", "-3"], "seed must be >= 0"),

@@ -26,7 +26,7 @@ FLOORS: dict[str, int] = {
     "dereps.search": 2,
     "dereps.sim": 3,
     "dereps.tasks": 4,
-    "dereps.skill": 5, "dereps.feasibility": 5,
+    "dereps.skill": 5, "dereps.feasibility": 5, "dereps.search_space": 5,
     "dereps.learn": 6, "dereps.history": 6, "dereps.checkpoint": 6, "dereps.plots": 6, "dereps.plots_bench": 6,
     "dereps.progress": 6,
     "dereps.envs": 7, "dereps.baselines": 7, "dereps.run": 7,
@@ -120,7 +120,7 @@ def test_no_module_imports_from_a_floor_above() -> None:
 def test_the_search_imports_no_task_simulator_or_run(banned: str) -> None:
     bad = sorted(
         f"{m} imports {t}" for m, targets in _graph().items()
-        if m.startswith("dereps.search") and m not in SHIMS
+        if (m == "dereps.search" or m.startswith("dereps.search.")) and m not in SHIMS
         for t in targets if t == banned or t.startswith(banned + ".")
     )
     assert not bad, bad

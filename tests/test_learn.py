@@ -361,8 +361,11 @@ def test_a_methods_own_table_applies_when_that_method_runs(tmp_path: Path) -> No
 
 
 def test_the_task_learn_table_is_validated_with_the_key_named(tmp_path: Path) -> None:
-    with pytest.raises(DerepsError, match=r"\[learn\].*kl_bound"):
-        LearnConfig.for_task(_task_with_learn(tmp_path, "[learn]\nkl_bound = 100.0"), backend="kinematic")
+    with pytest.raises(DerepsError, match=r"learn.kl_bound = -1.0 is out of range"):
+        LearnConfig.for_task(_task_with_learn(tmp_path, "[learn]\nkl_bound = -1.0"), backend="kinematic")
+    with pytest.raises(DerepsError, match=r"\[learn\].*log K"):  # REPS's own limit
+        LearnConfig.for_task(_task_with_learn(tmp_path, '[learn]\nmethod = "dereps"\nkl_bound = 100.0'),
+                             backend="kinematic")
     with pytest.raises(UnknownNameError, match="reps\\+revisit\\+buffer"):
         LearnConfig.for_task(_task_with_learn(tmp_path, '[learn]\nmethod = "fast"'), backend="kinematic")
 
@@ -378,9 +381,13 @@ def test_builtin_defaults_are_what_the_summary_records(tmp_path: Path) -> None:
                                  "--out", str(tmp_path / "g")], catch_exceptions=False)
     assert r.exit_code == 0, r.output
     conf = json.loads((tmp_path / "g" / "summary.json").read_text())["config"]
-    assert (conf["kl_bound"], conf["expand"], conf["revisit"], conf["buffer"]) == (1.0, False, True, True)
+    assert conf == LearnConfig.for_task("grasp", backend="kinematic", rollouts=4, max_updates=1,
+                                        n_demos=4).to_json()
+    assert conf["optimizer"] == "gauss-newton" and conf["gn_sampling"] == "subspace"
+    assert conf["search_pos_std"] > 0 and conf["search_rot_std"] > 0  # its [learn."gauss-newton"]
     assert conf["max_updates"] == 1 and conf["rollouts"] == 4  # the command line wins
-    assert LearnConfig.for_task("grasp").max_updates == 500
+    reps = LearnConfig.for_task("grasp", method="reps+revisit+buffer")
+    assert (reps.kl_bound, reps.max_updates, reps.search_pos_std) == (1.0, 500, 0.0)  # [learn] only
 
 
 def test_unknown_method_lists_valid_ones() -> None:

@@ -285,12 +285,15 @@ class LearnConfig:
         buffering = BufferConfig(self.buffer_mix, self.buffer_capacity, decay=self.buffer_decay)
         object.__setattr__(self, "expansion", expansion)
         object.__setattr__(self, "buffering", buffering)
-        # REPS's epsilon < log K is its own (weights on K samples); the others check their kl_bound
-        object.__setattr__(self, "search", REPSConfig(
-            kl_bound=self.kl_bound, n_rollouts=self.rollouts, cov_floor=self.cov_floor,
-            revisit=self.revisit, revisit_mode=self.revisit_mode,
+        # REPS's epsilon < log K is its own (weights on K samples); the other optimisers
+        # check their kl_bound, and REPS's other options are checked whatever the method
+        uses_reps = self.optimizer in ("reps", "condition")
+        reps = REPSConfig(
+            kl_bound=self.kl_bound if uses_reps else REPSConfig.kl_bound, n_rollouts=self.rollouts,
+            cov_floor=self.cov_floor, revisit=self.revisit, revisit_mode=self.revisit_mode,
             expand=expansion if self.expand else None, buffer=buffering if self.buffer else None,
-        ) if self.optimizer in ("reps", "condition") else None)
+        )
+        object.__setattr__(self, "search", reps if uses_reps else None)
         self.baseline_config()  # the baselines' configs check their own ranges
         if self.optimizer != "gauss-newton":  # its options are checked even when another method runs
             from dereps.search.gauss_newton import GaussNewtonConfig
