@@ -48,8 +48,9 @@ METHODS: dict[str, tuple[str, bool, bool, bool, bool]] = {
 
 #: The method of ``dereps learn`` when neither the command line nor the task names one,
 #: by task kind (the README's benchmarks say why: the Gauss-Newton search learns the
-#: assemblies in a fraction of REPS's rollouts; on the grasp, whose board attitude
-#: over the whole transport the demonstrations' subspace cannot hold, it stalls).
+#: assemblies in a fraction of REPS's rollouts; a grasp needs it in the task-shaped
+#: search space, whose scales are the task's own, so the built-in grasp names it in
+#: its ``[learn]`` with them, and a grasp file without ``[learn]`` gets REPS).
 DEFAULT_METHODS: dict[str, str] = {"assembly": "gauss-newton", "grasp": "reps+revisit+buffer"}
 
 #: Options a method brings besides its switches (below the task's ``[learn]``):
