@@ -21,7 +21,7 @@ def _run(script: str, *args: str, timeout: float = 300) -> subprocess.CompletedP
 
 
 def test_every_example_is_smoke_run_here():
-    tested = {"quickstart.py", "render_scene.py", "render_space.py"}
+    tested = {"quickstart.py", "render_scene.py", "render_space.py", "grasp_search_space.py"}
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
 
 
@@ -57,3 +57,12 @@ def test_render_space_writes_a_picture(tmp_path):
                timeout=600)
     assert res.returncode == 0, res.stderr
     _image_is_a_scene(out)
+
+
+def test_the_grasp_is_learned_in_the_task_shaped_search_space_and_not_without_it():
+    res = _run("grasp_search_space.py", "--updates", "30", "--seed", "0")
+    assert res.returncode == 0, res.stderr
+    assert "thresholds met after" in res.stdout, res.stdout
+    plain = _run("grasp_search_space.py", "--updates", "10", "--seed", "0", "--no-space")
+    assert plain.returncode == 0, plain.stderr
+    assert "thresholds not met" in plain.stdout, plain.stdout
