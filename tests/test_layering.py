@@ -21,7 +21,7 @@ PACKAGE = SRC / "dereps"
 #: Floor of each module or package prefix (the longest matching prefix wins).
 FLOORS: dict[str, int] = {
     "dereps.errors": 0, "dereps.rotations": 0, "dereps.layout": 0, "dereps.deprecation": 0,
-    "dereps.atomic": 0, "dereps.lock": 0, "dereps.limits": 0,
+    "dereps.atomic": 0, "dereps.lock": 0, "dereps.limits": 0, "dereps.compiled": 0,
     "dereps.promp": 1, "dereps.robots": 1, "dereps.demos": 1,
     "dereps.search": 2,
     "dereps.sim": 3,

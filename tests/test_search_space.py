@@ -51,8 +51,8 @@ def test_the_added_std_is_the_set_one_at_the_key_instants_and_vanishes_far_from_
         assert at.max() == pytest.approx(std, rel=1e-9)  # normalised at the widest instant
         assert at.min() > 0.5 * std                      # every key instant gets variance
         far = np.min(np.abs(t[:, None] - instants[None, :]), axis=1) > 4 * space.spacing
-        if far.any():
-            assert sd[far].max() < 0.02 * std            # nothing far from every instant
+        assert far.any()                                 # the task's start is far from every instant
+        assert sd[far].max() < 0.02 * std                # nothing there
     # DoFs are independent: no cross-DoF blocks
     assert np.all(C[:N, N:2 * N] == 0)
 

@@ -329,10 +329,8 @@ def test_subspace_sampling_solves_the_linear_problem() -> None:
         X = gn.ask(rng)
         R = X @ A.T - b
         gn.tell(X, -np.sum(R**2, axis=1), R)
-    w_ls = np.linalg.lstsq(A, b, rcond=None)[0]
-    # the minimum-norm-in-the-prior's-metric solution: any solution has zero residual here
+    # R = 8 < D = 12: the problem has exact solutions, and the search finds one
     assert np.linalg.norm(A @ gn.mean - b) < 1e-6 * np.linalg.norm(b)
-    assert np.linalg.norm(A @ w_ls - b) < 1e-9
 
 
 def test_an_unknown_sampling_is_refused_with_the_valid_ones() -> None:

@@ -43,7 +43,6 @@ All poses are in the **arm base frame** (link 0); quaternions are
 from __future__ import annotations
 
 import functools
-import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -51,6 +50,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from dereps.compiled import numba_enabled
 from dereps.errors import ConfigError, InvalidInputError
 from dereps.rotations import (
     matrix_to_quat,
@@ -237,12 +237,9 @@ def _fast_fk() -> Callable[[NDArray[np.float64]], tuple[NDArray, NDArray]] | Non
 
     Chosen as :func:`_fast_ik` is: numba installed and ``DEREPS_NUMBA`` not ``0``.
     """
-    if os.environ.get("DEREPS_NUMBA", "1").strip() == "0":
+    if not numba_enabled():
         return None
-    try:
-        from dereps.robots import _panda_numba
-    except ImportError:
-        return None
+    from dereps.robots import _panda_numba
 
     def run(rows: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
         """TCP positions (n, 3) m and quaternions (n, 4), ``w >= 0``, of joints (n, 7)."""
@@ -445,12 +442,9 @@ def _fast_ik() -> _IKLoop | None:
     installed (the ``fast`` extra) and the environment variable
     ``DEREPS_NUMBA`` is not ``0``; both are read once per process.
     """
-    if os.environ.get("DEREPS_NUMBA", "1").strip() == "0":
+    if not numba_enabled():
         return None
-    try:
-        from dereps.robots import _panda_numba
-    except ImportError:
-        return None
+    from dereps.robots import _panda_numba
 
     def run(
         pos: NDArray[np.float64],

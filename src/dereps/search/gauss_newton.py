@@ -145,7 +145,7 @@ class GaussNewtonConfig:
         ``"full"``: samples from the whole search distribution;
         ``"subspace"``: only along the searched directions ``B`` (the
         samples vary nothing the model leaves out, so the fit sees no
-        noise from the other directions, and the step does not move them).
+        noise from the other directions).
     """
 
     kl_bound: float = 1.0
@@ -326,6 +326,7 @@ class GaussNewton:
         self._reference = -np.inf     # what the pending update's mean must beat
         self._kept_reward = -np.inf   # reward of the current (kept) mean
         self._past: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []  # reused batches
+        self._basis_cache: tuple[Gaussian, NDArray[np.float64]] | None = None  # (distribution, B)
         self.last_diagnostics: UpdateDiagnostics | None = None
 
     @property
@@ -345,13 +346,22 @@ class GaussNewton:
         return self._dist.dim
 
     def _basis(self) -> NDArray[np.float64]:
-        """``B`` (D, d): the searched eigen-directions of ``Sigma`` scaled by their std."""
+        """``B`` (D, d): the searched eigen-directions of ``Sigma`` scaled by their std.
+
+        Cached per search distribution: :meth:`ask` (subspace sampling) and
+        :meth:`tell` use the same ``B``, one ``D x D`` eigendecomposition.
+        """
+        cached = self._basis_cache
+        if cached is not None and cached[0] is self._dist:
+            return cached[1]
         lam, vec = np.linalg.eigh(self._dist.cov)
         order = np.argsort(lam)[::-1]
         lam, vec = lam[order], vec[:, order]
         cap = self.config.max_dim or self.config.n_rollouts * (1 + self.config.reuse) // 2
         d = int(min(cap, np.sum(lam >= self.config.subspace_tol * lam[0])))
-        return np.asarray(vec[:, :d] * np.sqrt(lam[:d]))
+        B = np.asarray(vec[:, :d] * np.sqrt(lam[:d]))
+        self._basis_cache = (self._dist, B)
+        return B
 
     def ask(self, rng: np.random.Generator, n: int | None = None) -> NDArray[np.float64]:
         """``n`` (default ``K``) samples of the search distribution, shape ``(n, D)``.

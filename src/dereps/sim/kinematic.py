@@ -64,7 +64,6 @@ rounding (see :func:`dereps.robots.panda.ik_trajectory`).  Set
 from __future__ import annotations
 
 import functools
-import os
 import time as _time
 from collections.abc import Callable
 from typing import Any
@@ -72,6 +71,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from dereps.compiled import numba_enabled
 from dereps.errors import ConfigError, InvalidInputError, UnknownNameError
 from dereps.robots.panda import N_JOINTS, Q_MAX, Q_MIN, QD_MAX, QDD_MAX
 from dereps.robots.rig import Rig
@@ -522,12 +522,10 @@ def _fast_track() -> Callable[..., None] | None:
     installed (the ``fast`` extra) and the environment variable
     ``DEREPS_NUMBA`` is not ``0``; both are read once per process.
     """
-    if os.environ.get("DEREPS_NUMBA", "1").strip() == "0":
+    if not numba_enabled():
         return None
-    try:
-        from dereps.sim._track_numba import track_rows
-    except ImportError:
-        return None
+    from dereps.sim._track_numba import track_rows
+
     return track_rows
 
 

@@ -315,8 +315,13 @@ def grip_slip(task: TaskSpec, rollout: Rollout) -> NDArray[np.float64]:
     The TCP of every arm that grasps the attitude object, expressed in the
     object's frame, against where it was at the start of the transport.
     """
-    slip = np.zeros(rollout.n_samples)
-    for d in _slip_vectors(task, rollout):
+    return _largest_slip(_slip_vectors(task, rollout), rollout.n_samples)
+
+
+def _largest_slip(slips: list[NDArray[np.float64]], K: int) -> NDArray[np.float64]:
+    """Largest norm over arms and transport steps of :func:`_slip_vectors`' output, m, (K,)."""
+    slip = np.zeros(K)
+    for d in slips:
         slip = np.maximum(slip, np.linalg.norm(d, axis=-1).max(axis=1))
     return slip
 
@@ -435,9 +440,7 @@ def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
             theta_sq += np.mean(quat_angle(att.quat, implied) ** 2, axis=1)
             res.append(np.sqrt(att.rate / n_t) * quat_log(quat_multiply(q_d_inv, implied)).reshape(K, -1))
         slips = _slip_vectors(task, rollout)
-        metrics["grip_slip_m"] = np.zeros(K)
-        for d in slips:
-            metrics["grip_slip_m"] = np.maximum(metrics["grip_slip_m"], np.linalg.norm(d, axis=-1).max(axis=1))
+        metrics["grip_slip_m"] = _largest_slip(slips, K)
         if task.reward_form == "eq33":
             expo = att.rate * theta_sq + task.reward_rate * sq  # Eq. (33)
         else:
