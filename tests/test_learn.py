@@ -205,7 +205,8 @@ WRITTEN_CONFIG = {
 ADDED_OPTIONS = {"cmaes_sigma0": 1.0, "cmaes_diagonal": True, "prompt_learning_rate": 0.2,
                  "prompt_sigma0": 1.0, "gn_cov_rate": 0.2, "gn_reuse": 0, "gn_trim": 4.0,
                  "gn_trust_region": False, "gn_weighting": "none", "gn_sampling": "full",
-                 "search_pos_std": 0.0, "search_rot_std": 0.0, "search_spacing": 0.5}
+                 "search_pos_std": 0.0, "search_rot_std": 0.0, "search_spacing": 0.5,
+                 "prior_scale": 1.0}
 
 
 def test_a_config_written_before_loads_and_is_written_back_the_same() -> None:
@@ -272,6 +273,29 @@ def test_the_search_space_adds_the_task_covariance_to_the_prior() -> None:
     np.testing.assert_array_equal(p0.mean, p1.mean)
     np.testing.assert_allclose(p1.cov - p0.cov, task_covariance(skill.promp, skill.task, shaped.search_space),
                                rtol=0, atol=1e-15)
+
+
+def test_prior_scale_scales_the_prior_std_before_the_search_space_is_added() -> None:
+    from dereps.learn.build import build_skill
+    from dereps.search_space import task_covariance
+
+    plain = cfg(task="grasp", optimizer="gauss-newton", revisit=False, expand=False, buffer=False,
+                rollouts=40)
+    half = dataclasses.replace(plain, prior_scale=0.5)
+    shaped = dataclasses.replace(half, search_pos_std=2e-3, search_rot_std=5e-3)
+    skill, _, _, p0 = build_skill(plain)
+    _, _, _, p1 = build_skill(half)
+    _, _, _, p2 = build_skill(shaped)
+    np.testing.assert_array_equal(p0.mean, p1.mean)
+    np.testing.assert_allclose(p1.cov, 0.25 * p0.cov, rtol=1e-14, atol=0)  # std halved
+    np.testing.assert_allclose(p2.cov - p1.cov, task_covariance(skill.promp, skill.task, shaped.search_space),
+                               rtol=0, atol=1e-15)  # the search space's std is not scaled
+    assert LearnConfig.from_json(half.to_json()) == half
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match="prior_scale .* must be a finite number > 0"):
+            dataclasses.replace(plain, prior_scale=bad)
+    with pytest.raises(ConfigError, match="prior_scale must be a number"):
+        dataclasses.replace(plain, prior_scale="small")
 
 
 def test_the_config_composes_the_search_configs() -> None:

@@ -51,7 +51,8 @@ def build_skill(
     demos : tuple of Demonstration
     prior : Gaussian
         The initial search distribution (LfD prior, or the broad prior),
-        with the task-shaped search space's covariance added where the
+        its covariance scaled by ``config.prior_scale**2``, with the
+        task-shaped search space's covariance added where the
         config asks for it (:mod:`dereps.search_space`).
     """
     from dereps.demos.io import load_demonstrations
@@ -100,7 +101,7 @@ def build_skill(
     else:
         p0, q0 = rig.initial_tcp()
         prior_promp = broad_prior(task, p0, q0, n_basis=config.n_basis)
-    cov = prior_promp.cov
+    cov = config.prior_scale**2 * prior_promp.cov  # the exploration scale (LearnConfig.prior_scale)
     if config.search_space.active:  # the task-shaped search space (dereps.search_space)
         cov = cov + task_covariance(prior_promp, task, config.search_space)
     return Skill(task, prior_promp, backend), promp, demos, Gaussian(prior_promp.mean, cov)

@@ -72,13 +72,13 @@ OPTIONS = ("task", "backend", "optimizer", "seed", "max_updates", "rollouts", "k
            "buffer_capacity", "buffer_decay", "revisit_mode", "cov_floor", "threads",
            "cmaes_sigma0", "cmaes_diagonal", "prompt_learning_rate", "prompt_sigma0", "gn_cov_rate",
            "gn_reuse", "gn_trim", "gn_trust_region", "gn_weighting", "gn_sampling", "search_pos_std",
-           "search_rot_std", "search_spacing")
+           "search_rot_std", "search_spacing", "prior_scale")
 
 _INTS = ("seed", "max_updates", "rollouts", "n_basis", "n_demos", "threads", "expansion_window",
          "buffer_capacity", "gn_reuse")
 _FLOATS = ("kl_bound", "expansion_factor", "expansion_threshold", "buffer_mix", "buffer_decay",
            "cov_floor", "cmaes_sigma0", "prompt_learning_rate", "prompt_sigma0", "gn_cov_rate", "gn_trim",
-           "search_pos_std", "search_rot_std", "search_spacing")
+           "search_pos_std", "search_rot_std", "search_spacing", "prior_scale")
 _BOOLS = ("revisit", "expand", "buffer", "lfd", "stop_at_threshold", "cmaes_diagonal", "gn_trust_region")
 
 
@@ -141,6 +141,9 @@ def _checked_options(v: dict[str, Any]) -> dict[str, Any]:
         raise ConfigError(f"n_basis (basis functions per DoF) must be an integer >= 2, got {v['n_basis']}")
     if v["n_demos"] is not None and v["n_demos"] < 2:
         raise ConfigError(f"n_demos must be >= 2, got {v['n_demos']}")
+    if not (np.isfinite(v["prior_scale"]) and v["prior_scale"] > 0):
+        raise ConfigError(f"prior_scale (the prior's std multiplier) must be a finite number > 0, "
+                          f"got {v['prior_scale']}")
     check_counts(rollouts=v["rollouts"], n_basis=v["n_basis"], n_demos=v["n_demos"])
     return v
 
@@ -216,6 +219,14 @@ class LearnConfig:
         variance added around the task's key instants, m and rad of
         trajectory standard deviation, and the instants' spacing, s (both
         std 0: the demonstrations' prior unchanged).  Every method searches it.
+    prior_scale : float
+        Multiplies the demonstrations' prior's standard deviations (its
+        covariance by ``prior_scale**2``) before the search space is added
+        and the search begins (> 0; 1: the demonstrations' spread).  The
+        demonstrations' spread is not always a safe exploration scale: where
+        a gripper slides around a floating object with a few cm of clearance,
+        samples as broad as the demonstrations touch and push it before the
+        grasp (``space_assembly3.toml`` derives its value).
 
     Attributes
     ----------
@@ -274,6 +285,7 @@ class LearnConfig:
     search_pos_std: float = 0.0
     search_rot_std: float = 0.0
     search_spacing: float = 0.5
+    prior_scale: float = 1.0
     search: REPSConfig | None = field(init=False, repr=False, compare=False)
     expansion: ExpandedSearch = field(init=False, repr=False, compare=False)
     buffering: BufferConfig = field(init=False, repr=False, compare=False)
