@@ -40,10 +40,13 @@ def main() -> None:
     ap.add_argument("--rollouts", type=int, default=60)
     ap.add_argument("--times", type=float, nargs="+", default=[1.0, 1.4, 1.6, 2.0, 2.5, 3.0, 3.5])
     ap.add_argument("--weighting", default="none", help="gn_weighting of the search: none or press")
+    ap.add_argument("--prior-scale", type=float, default=None,
+                    help="LearnConfig.prior_scale (default: the task's)")
     args = ap.parse_args()
     warnings.filterwarnings("ignore")
     cfg = LearnConfig.for_task(args.task, method="gauss-newton", backend="mujoco", seed=args.seed,
-                               threads=1, gn_weighting=args.weighting)
+                               threads=1, gn_weighting=args.weighting,
+                               **({} if args.prior_scale is None else {"prior_scale": args.prior_scale}))
     skill, _, _, prior = build_skill(cfg)
     opt = GaussNewton(prior, cfg.baseline_config())
     rng = np.random.default_rng(np.random.default_rng(args.seed).integers(2**63))
@@ -70,7 +73,8 @@ def main() -> None:
         return predictive_weights(A, Y, np.linalg.lstsq(A, Y, rcond=None)[0])
 
     np.set_printoptions(precision=2, suppress=True, linewidth=160)
-    print(f"{int(keep.sum())} of {args.rollouts} rollouts fitted over {B.shape[1]} directions")
+    print(f"{int(keep.sum())} of {args.rollouts} rollouts fitted over {B.shape[1]} directions "
+          f"(prior std x {cfg.prior_scale})")
     print("error vector, Q^2:", q2(E[keep]))
     print("error vector, std:", E[keep].std(axis=0))
     for t in args.times:
