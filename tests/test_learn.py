@@ -392,6 +392,18 @@ def test_the_task_learn_table_is_validated_with_the_key_named(tmp_path: Path) ->
                              backend="kinematic")
     with pytest.raises(UnknownNameError, match="reps\\+revisit\\+buffer"):
         LearnConfig.for_task(_task_with_learn(tmp_path, '[learn]\nmethod = "fast"'), backend="kinematic")
+    c = LearnConfig.for_task(_task_with_learn(tmp_path, "[learn]\nprior_scale = 0.25"), backend="kinematic")
+    assert c.prior_scale == 0.25
+    with pytest.raises(DerepsError, match=r"\[learn\]: prior_scale .* must be a finite number > 0, got 0.0"):
+        LearnConfig.for_task(_task_with_learn(tmp_path, "[learn]\nprior_scale = 0.0"), backend="kinematic")
+
+
+def test_the_floating_panel_task_starts_at_half_the_demonstrations_spread() -> None:
+    """space_assembly3's [learn] prior_scale applies to every method; the other tasks keep 1."""
+    for method in (None, "gauss-newton", "dereps", "cmaes"):
+        assert LearnConfig.for_task("space_assembly3", method=method, backend="kinematic").prior_scale == 0.5
+    for task in ("assembly", "grasp", "space_capture4"):
+        assert LearnConfig.for_task(task, backend="kinematic").prior_scale == 1.0
 
 
 def test_builtin_defaults_are_what_the_summary_records(tmp_path: Path) -> None:
