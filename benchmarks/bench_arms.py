@@ -15,8 +15,9 @@ arms  task                 what the arms do
 
 Part 1 (learning efficiency): every method (default ``dereps``, ``reps``,
 ``cmaes``; ``promp-condition``, the LfD-only baseline, is run once per seed)
-x seed on the kinematic backend (it treats the spacecraft as fixed), K = 100
-rollouts per update, stopping at the threshold.  Reported per (arms,
+x seed on the kinematic backend (it treats the spacecraft as fixed), with
+the settings ``dereps learn`` uses for that task and method (the task file's
+``[learn]``; ``--rollouts`` overrides K), stopping at the threshold.  Reported per (arms,
 method): successes, median and range of updates to threshold and of rollouts
 to threshold (a run that never reaches it counts as ``max_updates``, as in
 the paper), median wall time per run.
@@ -35,7 +36,7 @@ BLAS thread.  Prints a markdown table and writes it to ``--out``.
 Usage::
 
     .venv/bin/python benchmarks/bench_arms.py --out arms.md \\
-        [--seeds 3] [--max-updates 150] [--rollouts 100] [--methods dereps,reps,cmaes]
+        [--seeds 3] [--max-updates 150] [--rollouts K] [--methods gauss-newton,dereps,reps,cmaes]
 """
 
 from __future__ import annotations
@@ -59,7 +60,7 @@ from dereps.skill import condition_on_task  # noqa: E402
 TASKS = {2: "assembly", 3: "space_assembly3", 4: "space_capture4"}
 
 
-def efficiency(arms: int, method: str, seeds: int, max_updates: int, K: int) -> dict:
+def efficiency(arms: int, method: str, seeds: int, max_updates: int, K: int | None) -> dict:
     """Runs of ``method`` on the task with ``arms`` arms; summary statistics."""
     task = TASKS[arms]
     upd, rol, walls, ok = [], [], [], 0
@@ -71,8 +72,8 @@ def efficiency(arms: int, method: str, seeds: int, max_updates: int, K: int) -> 
             success, u, r = bool(ev.success[0]), 0, 1
             extra = ev.sample(0)
         else:
-            cfg = config_for_method(method, task=task, backend="kinematic", seed=seed,
-                                    max_updates=max_updates, rollouts=K)
+            cfg = LearnConfig.for_task(task, method=method, backend="kinematic", seed=seed,
+                                       max_updates=max_updates, **({} if K is None else {"rollouts": K}))
             res = learn(cfg, None, figures=False)
             success = res.updates_to_threshold is not None
             u = res.updates_to_threshold if success else max_updates
@@ -86,7 +87,8 @@ def efficiency(arms: int, method: str, seeds: int, max_updates: int, K: int) -> 
               f"rollouts {r}, grip {1e3 * extra['grip_error_m']:.2f} mm, "
               f"dock {1e3 * extra['dock_error_m']:.2f} mm, {walls[-1]:.1f} s", flush=True)
     return {"arms": arms, "task": task, "method": method, "seeds": seeds, "success": ok,
-            "updates": upd, "rollouts": rol, "wall": walls}
+            "updates": upd, "rollouts": rol, "wall": walls,
+            "K": None if method == "promp-condition" else cfg.rollouts}
 
 
 def update_cost(arms: int, K: int, n_updates: int, mujoco_K: int) -> dict:
@@ -133,24 +135,29 @@ def update_cost(arms: int, K: int, n_updates: int, mujoco_K: int) -> dict:
 
 
 def _med(v: list[float]) -> str:
-    return f"{np.median(v):.0f} [{min(v)}-{max(v)}]"
+    """Median (IQR)."""
+    q1, q2, q3 = np.percentile(v, [25, 50, 75])
+    return f"{q2:.0f} ({q1:.0f}-{q3:.0f})"
 
 
 def table(eff: list[dict], cost: list[dict], args: argparse.Namespace, wall: float) -> str:
     cmd = (f".venv/bin/python benchmarks/bench_arms.py --seeds {args.seeds} "
-           f"--max-updates {args.max_updates} --rollouts {args.rollouts} "
+           f"--max-updates {args.max_updates} "
+           + (f"--rollouts {args.rollouts} " if args.rollouts else "") +
            f"--methods {','.join(args.methods)} --timing-updates {args.timing_updates}"
            + (f" --mujoco-rollouts {args.mujoco_rollouts}" if args.mujoco_rollouts else "")
+           + (f" --arms {','.join(map(str, args.arms))}" if args.arms != sorted(TASKS) else "")
            + " --out FILE")
     lines = [
-        f"Learning efficiency vs number of arms: kinematic backend (base fixed), K = "
-        f"{args.rollouts}, at most {args.max_updates} updates, seeds 0-{args.seeds - 1}; "
-        "updates and rollouts to threshold (grip <= 2 mm, dock <= 1 mm) as median [min-max], "
-        "a failed run counted as max_updates (its rollouts as performed).",
+        f"Learning efficiency vs number of arms: kinematic backend (base fixed), each "
+        f"method with the task's defaults (K per update in the table), at most "
+        f"{args.max_updates} updates, seeds 0-{args.seeds - 1}; rollouts and updates to the "
+        "task file's thresholds (docs/results/criteria.md) as median (IQR), a failed run "
+        "counted with the rollouts it performed and max_updates.",
         "",
-        "| arms | task | D | method | success | updates to threshold | rollouts to threshold "
+        "| arms | task | D | method | K | success | rollouts to threshold | updates to threshold "
         "| wall per run (s) |",
-        "| ---: | --- | ---: | --- | ---: | ---: | ---: | ---: |",
+        "| ---: | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |",
     ]
     dims = {c["arms"]: c["D"] for c in cost}
     for e in eff:
@@ -160,12 +167,12 @@ def table(eff: list[dict], cost: list[dict], args: argparse.Namespace, wall: flo
         else:
             upd, rol = _med(e["updates"]), _med(e["rollouts"])
         lines.append(
-            f"| {e['arms']} | `{e['task']}` | {D} | {e['method']} | {e['success']}/{e['seeds']} | "
-            f"{upd} | {rol} | {np.median(e['wall']):.1f} |"
+            f"| {e['arms']} | `{e['task']}` | {D} | {e['method']} | {e['K'] or '-'} | "
+            f"{e['success']}/{e['seeds']} | {rol} | {upd} | {np.median(e['wall']):.1f} |"
         )
     lines += [
         "",
-        f"Wall time per REPS update vs weight dimension D (K = {args.rollouts}, one core, "
+        f"Wall time per REPS update vs weight dimension D (K = {args.rollouts or 100}, one core, "
         f"median of {args.timing_updates} updates; execution = IK, tracking and reward of the "
         "K samples and the mean; search = sampling and the REPS update):",
         "",
@@ -189,9 +196,9 @@ def main(argv: list[str] | None = None) -> str:
     ap.add_argument("--out", type=Path, required=True, help="markdown file to write")
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--max-updates", type=int, default=150)
-    ap.add_argument("--rollouts", type=int, default=100)
+    ap.add_argument("--rollouts", type=int, default=None, help="K of every method (default: each its own)")
     ap.add_argument("--methods", type=lambda s: [m for m in s.split(",") if m],
-                    default=["dereps", "reps", "cmaes", "promp-condition"])
+                    default=["gauss-newton", "dereps", "reps", "cmaes", "promp-condition"])
     ap.add_argument("--arms", type=lambda s: [int(a) for a in s.split(",")], default=[2, 3, 4])
     ap.add_argument("--timing-updates", type=int, default=5)
     ap.add_argument("--mujoco-rollouts", type=int, default=0)
@@ -201,7 +208,7 @@ def main(argv: list[str] | None = None) -> str:
             raise SystemExit(f"--arms: {a} is not one of {sorted(TASKS)}")
     t0 = time.perf_counter()
     print("wall time per update vs D", flush=True)
-    cost = [update_cost(a, args.rollouts, args.timing_updates, args.mujoco_rollouts)
+    cost = [update_cost(a, args.rollouts or 100, args.timing_updates, args.mujoco_rollouts)
             for a in args.arms]
     print("learning efficiency", flush=True)
     eff = [efficiency(a, m, args.seeds, args.max_updates, args.rollouts)
