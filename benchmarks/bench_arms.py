@@ -18,7 +18,7 @@ Part 1 (learning efficiency): every method (default ``dereps``, ``reps``,
 x seed on the kinematic backend (it treats the spacecraft as fixed), with
 the settings ``dereps learn`` uses for that task and method (the task file's
 ``[learn]``; ``--rollouts`` overrides K), stopping at the threshold.  Reported per (arms,
-method): successes, median and range of updates to threshold and of rollouts
+method): successes, median and IQR of rollouts to threshold and of updates
 to threshold (a run that never reaches it counts as ``max_updates``, as in
 the paper), median wall time per run.
 

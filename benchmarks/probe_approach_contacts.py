@@ -7,8 +7,8 @@ targets, executes each on the MuJoCo backend one physics step at a time up to
 ``--until`` seconds (default: the first grasp), and prints, per rollout, the
 first time each pair of bodies (an object and anything else) was in contact.
 A floating object that is touched before the grasp drifts off, and every error
-after it becomes unpredictable to a search: this shows whether the search's
-samples are too broad for the grasp's clearance.
+after it becomes unpredictable to a search: this shows whether the approach
+itself touches it (the conditioned mean) or only the broader samples do.
 
 Usage::
 

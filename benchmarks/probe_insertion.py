@@ -22,7 +22,7 @@ import numpy as np
 
 from dereps.rotations import quat_conjugate, rotate
 from dereps.run import load_run
-from dereps.tasks.reward import interp_at, part_errors
+from dereps.tasks.reward import _mating_pairs, interp_at, part_errors
 
 
 def main() -> None:
@@ -37,9 +37,8 @@ def main() -> None:
     ev, ro = run.skill.evaluate(run.mean[None])
     err, ang = part_errors(task, ro)  # (1, P-1, 3) m, (1, P-1) rad at t2
     axis = np.asarray(task.mating_axis, dtype=float)
-    names = [n for n in ro.object_names]
-    mated = [o.name for o in task.scene.objects if o.name in names]
-    first, others = mated[0], mated[1:len(err[0]) + 1]
+    mated = [p.name for p in _mating_pairs(task)]  # the order part_errors uses
+    first, others = mated[0], mated[1:]
     i1 = ro.object_index(first)
     t2 = max(p.time for p in task.targets if p.label == "dock")
     t_from = max(g.time for g in task.scene.grasps)

@@ -223,10 +223,9 @@ class LearnConfig:
         Multiplies the demonstrations' prior's standard deviations (its
         covariance by ``prior_scale**2``) before the search space is added
         and the search begins (> 0; 1: the demonstrations' spread).  The
-        demonstrations' spread is not always a safe exploration scale: where
-        a gripper slides around a floating object with a few cm of clearance,
-        samples as broad as the demonstrations touch and push it before the
-        grasp (``space_assembly3.toml`` derives its value).
+        demonstrations' spread is what the data gives, not necessarily the
+        scale a search can afford where contacts make the errors jump
+        (``space_assembly3.toml`` says what its 0.5 was chosen on).
 
     Attributes
     ----------
