@@ -66,9 +66,15 @@ def test_builtin_space_tasks_load(name: str, n_arms: int) -> None:
     for label in ("grip", "dock"):
         assert sorted(p.arm for p in task.targets if p.label == label) == list(range(n_arms))
     assert all(k.pos.shape == (n_arms, 3) for k in task.demonstrator.keys)
-    # the demonstrator starts at the rig's home TCP poses
-    p0, _ = rig.initial_tcp()
-    np.testing.assert_allclose(task.demonstrator.keys[0].pos, p0, atol=1e-4)
+    # the demonstrator starts at the rig's home TCP poses, or (space_assembly3, whose
+    # fingertips would start 2 mm from a handle) at most 5 cm straight out of them along
+    # +x, the direction the arms point, with the home orientation
+    p0, q0 = rig.initial_tcp()
+    k0 = task.demonstrator.keys[0]
+    out = k0.pos - p0
+    np.testing.assert_allclose(out[:, 1:], 0.0, atol=1e-4)
+    assert np.all((out[:, 0] > -1e-4) & (out[:, 0] <= 0.05))
+    np.testing.assert_allclose(np.abs(np.sum(k0.quat * q0, axis=-1)), 1.0, atol=1e-6)
     names = metric_names(task)
     assert {f"grip_error_arm{a}_m" for a in range(n_arms)} <= set(names)
     assert {"base_attitude_change_rad", "base_drift_m"} <= set(names)
