@@ -384,6 +384,29 @@ def test_a_methods_own_table_applies_when_that_method_runs(tmp_path: Path) -> No
         LearnConfig.for_task(_task_with_learn(tmp_path, "[learn.reps]\nspeed = 1"), backend="kinematic")
 
 
+def test_a_methods_backend_table_applies_on_that_backend_only(tmp_path: Path) -> None:
+    task = _task_with_learn(tmp_path, '[learn]\nmethod = "gauss-newton"\nkl_bound = 0.4\n\n'
+                            '[learn."gauss-newton"]\nkl_bound = 12.0\nrollouts = 24\n\n'
+                            '[learn."gauss-newton".kinematic]\nkl_bound = 20.0')
+    c = LearnConfig.for_task(task, backend="kinematic")
+    assert (c.kl_bound, c.rollouts) == (20.0, 24)  # [learn.M.kinematic] over [learn.M]
+    c = LearnConfig.for_task(task, backend="mujoco")
+    assert (c.kl_bound, c.rollouts) == (12.0, 24)  # another backend: [learn.M] only
+    assert LearnConfig.for_task(task).backend == "mujoco"  # the class default decides the table
+    assert LearnConfig.for_task(task).kl_bound == 12.0
+    assert LearnConfig.for_task(task, backend="kinematic", kl_bound=3.0).kl_bound == 3.0  # command line
+    assert LearnConfig.for_task(task, method="reps", backend="kinematic").kl_bound == 0.4  # another method
+    with pytest.raises(DerepsError, match=r"\[learn.reps.gpu\]: not a backend; valid backends are: "
+                                          r"kinematic, mujoco"):
+        LearnConfig.for_task(_task_with_learn(tmp_path, "[learn.reps.gpu]\nkl_bound = 0.3"))
+    with pytest.raises(DerepsError, match=r"learn.reps.mujoco.method: a backend's table cannot choose"):
+        LearnConfig.for_task(_task_with_learn(tmp_path, '[learn.reps.mujoco]\nmethod = "dereps"'))
+    with pytest.raises(DerepsError, match=r"unknown key 'learn.reps.mujoco.fast'; valid keys are: .*max_updates"):
+        LearnConfig.for_task(_task_with_learn(tmp_path, "[learn.reps.mujoco.fast]\nkl_bound = 1.0"))
+    with pytest.raises(DerepsError, match=r"learn.reps.mujoco.kl_bound = -1.0 is out of range"):
+        LearnConfig.for_task(_task_with_learn(tmp_path, "[learn.reps.mujoco]\nkl_bound = -1.0"))
+
+
 def test_the_task_learn_table_is_validated_with_the_key_named(tmp_path: Path) -> None:
     with pytest.raises(DerepsError, match=r"learn.kl_bound = -1.0 is out of range"):
         LearnConfig.for_task(_task_with_learn(tmp_path, "[learn]\nkl_bound = -1.0"), backend="kinematic")

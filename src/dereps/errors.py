@@ -65,7 +65,15 @@ class DemonstrationError(DerepsError, ValueError):
 
 
 class TaskFileError(DerepsError, ValueError):
-    """A task TOML file has an unknown, missing, mistyped or out-of-range key."""
+    """A task TOML file has an unknown, missing, mistyped or out-of-range key.
+
+    The message is kept on one line: a key or value quoted from the file that
+    holds a newline or another control character is shown escaped (``\\n``), so
+    that the message names the offending key instead of breaking in two.
+    """
+
+    def __init__(self, message: str) -> None:
+        super().__init__("".join(c if c.isprintable() else repr(c)[1:-1] for c in str(message)))
 
 
 class NonFiniteRewardError(DerepsError, ValueError):

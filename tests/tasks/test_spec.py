@@ -120,6 +120,15 @@ def test_threshold_must_name_a_metric() -> None:
         check_thresholds(parse_task(data))
 
 
+def test_a_key_with_a_newline_is_named_escaped_on_one_line() -> None:
+    data = _builtin("assembly")
+    data["thresholds"]["a\nb"] = 1.0
+    with pytest.raises(TaskFileError) as info:
+        check_thresholds(parse_task(data))
+    assert "\n" not in str(info.value)
+    assert "thresholds.a\\nb" in str(info.value)
+
+
 def test_invalid_toml(tmp_path: Path) -> None:
     p = tmp_path / "bad.toml"
     p.write_text("[task\nname=")

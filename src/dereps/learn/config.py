@@ -394,7 +394,9 @@ class LearnConfig:
 
         1. ``overrides`` that are not None (the command line);
         2. the mechanism switches of an explicit ``method``;
-        3. the task's ``[learn.METHOD]`` table for the method that runs;
+        3. the task's ``[learn.METHOD.BACKEND]`` table for the method that
+           runs on the backend it runs on (``overrides["backend"]``, else
+           this class's default), then its ``[learn.METHOD]`` table;
         4. the task's ``[learn]`` keys (every method; its switches only
            when ``method`` is not given);
         5. :data:`METHOD_DEFAULTS` of the method, then its switches;
@@ -403,19 +405,29 @@ class LearnConfig:
         Raises
         ------
         UnknownNameError
-            ``method``, the task's ``learn.method`` or a ``[learn.NAME]``
-            table is not in :data:`METHODS`.
+            ``method`` or the task's ``learn.method`` is not in :data:`METHODS`.
         TaskFileError
-            A ``[learn]`` value is out of range (the message names the key).
+            A ``[learn]`` value is out of range (the message names the key),
+            a ``[learn.NAME]`` table names no method or a
+            ``[learn.NAME.BACKEND]`` table no backend.
         """
+        from dereps.sim.backend import BACKENDS
+
         spec = load_task(task)
         table = dict(spec.learn)
         task_method = table.pop("method", None)
         per_method = dict(table.pop("methods", {}))
-        for name in per_method:
+        per_backend: dict[str, dict[str, Any]] = {}
+        for name in list(per_method):
             if name not in METHODS:
                 raise TaskFileError(f"{task}: [learn.{name}]: not a method; valid methods are: "
                                     f"{', '.join(METHODS)}")
+            per_method[name] = dict(per_method[name])
+            per_backend[name] = dict(per_method[name].pop("backends", {}))
+            for be in per_backend[name]:
+                if be not in BACKENDS:
+                    raise TaskFileError(f"{task}: [learn.{name}.{be}]: not a backend; valid "
+                                        f"backends are: {', '.join(BACKENDS)}")
 
         def switches(name: str) -> dict[str, Any]:
             if name not in METHODS:
@@ -430,6 +442,8 @@ class LearnConfig:
         else:
             values.update({k: v for k, v in table.items() if k not in SWITCHES})
         values.update(per_method.get(chosen, {}))
+        backend = overrides.get("backend") or cls.__dataclass_fields__["backend"].default
+        values.update(per_backend.get(chosen, {}).get(backend, {}))
         if method is not None:
             values.update(switches(method))
         try:

@@ -487,25 +487,30 @@ def _parse_objects(r: _Reader) -> tuple[Any, Any]:
 _PART_LEVER = 0.02
 
 
-def _parse_learn(r: _Reader, per_method: bool = True) -> dict[str, Any]:
+def _parse_learn(r: _Reader, level: int = 0) -> dict[str, Any]:
     """``[learn]``: the task's learner defaults, keys of :data:`LEARN_KEYS`.
 
     A sub-table ``[learn.NAME]`` holds the settings of method ``NAME`` only
     (used when that method runs); they are returned under the key
-    ``"methods"`` as ``{NAME: {key: value}}``.  Method names are checked
-    where the methods are known (:meth:`dereps.learn.LearnConfig.for_task`).
+    ``"methods"`` as ``{NAME: {key: value}}``.  A method's table may itself
+    hold ``[learn.NAME.BACKEND]``: its settings on that backend only (a step
+    size that suits the contact-free kinematic backend may not suit MuJoCo's
+    contacts), returned under the method's ``"backends"`` key as ``{BACKEND:
+    {key: value}}``.  Method and backend names are checked where they are
+    known (:meth:`dereps.learn.LearnConfig.for_task`).
     """
     out: dict[str, Any] = {}
     for k in list(r.t):
         kind = LEARN_KEYS.get(k)
-        if kind is None and per_method and isinstance(r.t[k], dict):
-            sub = _parse_learn(r.table(k), per_method=False)
+        if kind is None and level < 2 and isinstance(r.t[k], dict):
+            sub = _parse_learn(r.table(k), level=level + 1)
             if "method" in sub:
-                raise TaskFileError(f"{r._key(k)}.method: a method's own table cannot choose the method")
-            out.setdefault("methods", {})[k] = sub
+                what = "a method's own table" if level == 0 else "a backend's table"
+                raise TaskFileError(f"{r._key(k)}.method: {what} cannot choose the method")
+            out.setdefault("methods" if level == 0 else "backends", {})[k] = sub
             continue
         if kind is None:
-            more = " (or a table [learn.METHOD])" if per_method else ""
+            more = (" (or a table [learn.METHOD])", " (or a table [learn.METHOD.BACKEND])", "")[level]
             raise TaskFileError(f"unknown key {r._key(k)!r}; valid keys are: {', '.join(LEARN_KEYS)}{more}")
         if kind == "bool":
             out[k] = r.boolean(k)
