@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -65,7 +66,12 @@ def build_skill(
     rig = task.rig.build()
     check_timing(task)
     check_reachable(task, rig)
-    options = {"nthread": config.threads} if config.backend == "mujoco" and config.threads else {}
+    options: dict[str, Any] = {}
+    if config.backend == "mujoco":
+        if config.threads:
+            options["nthread"] = config.threads
+        if task.rig.reaction_lead:
+            options["reaction_lead"] = task.rig.reaction_lead  # the task's controller, [rig]
     backend = make_backend(config.backend, rig, task.scene, **options)
     root = np.random.default_rng(config.seed)
     demo_rng = np.random.default_rng(root.integers(2**63))

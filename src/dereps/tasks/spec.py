@@ -226,6 +226,11 @@ class RigSpec:
     base_quat : ndarray, shape (4,)
         ``space``: initial attitude of the body in the world (w, x, y, z),
         e.g. a roll about x that puts one arm on -z.
+    reaction_lead : int
+        ``space``, floating: iterations in which the MuJoCo backend's IK leads
+        the body's predicted reaction to the arms
+        (:mod:`dereps.sim.mujoco.reaction`); 0: none.  The kinematic backend
+        (base fixed) has no reaction to lead.
     """
 
     layout: str = "dual_panda"
@@ -237,6 +242,7 @@ class RigSpec:
     inertia: NDArray[np.float64] | None = None
     half_size: NDArray[np.float64] | None = None
     base_quat: NDArray[np.float64] | None = None
+    reaction_lead: int = 0
 
     def build(self) -> Any:
         """The :class:`dereps.robots.Rig` this spec describes."""
@@ -522,7 +528,7 @@ def _parse_learn(r: _Reader, level: int = 0) -> dict[str, Any]:
     return out
 
 
-_SPACE_ONLY = ("floating", "mass", "radius", "inertia", "half_size", "base_quat")
+_SPACE_ONLY = ("floating", "mass", "radius", "inertia", "half_size", "base_quat", "reaction_lead")
 
 
 def _parse_rig(rr: _Reader) -> RigSpec:
@@ -566,8 +572,12 @@ def _parse_rig(rr: _Reader) -> RigSpec:
         inertia=positive3("inertia"),
         half_size=positive3("half_size"),
         base_quat=rr.vector("base_quat", 4, default=None, unit=True),
+        reaction_lead=rr.number("reaction_lead", default=0, lo=0, hi=10, integer=True),
     )
     rr.done()
+    if rig.reaction_lead and not rig.floating:
+        raise TaskFileError("rig.reaction_lead leads a free-floating base's reaction; "
+                            "it needs rig.floating = true")
     if rig.inertia is not None:
         i1, i2, i3 = sorted(rig.inertia)
         if i3 > i1 + i2 + 1e-9 * i3:  # principal moments of a rigid body

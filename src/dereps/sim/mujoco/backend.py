@@ -66,6 +66,7 @@ from numpy.typing import ArrayLike, NDArray
 from dereps.errors import BackendError, ConfigError, InvalidInputError, UnknownNameError
 from dereps.rotations import quat_conjugate, quat_multiply, quat_normalize, rotate
 from dereps.sim.command import validate_command
+from dereps.sim.mujoco.reaction import lead_base_motion, predict_base_motion
 from dereps.sim.mujoco.scene import (
     ASSET_JOINT_OFFSET,
     FINGER_OPEN,
@@ -111,6 +112,12 @@ class BackendConfig:
         :func:`mujoco.rollout` call, MB; the batch is chunked to fit.
     ik_options : tuple of (str, value) pairs
         Keyword arguments passed to ``rig.ik_trajectory``.
+    reaction_lead : int
+        On a free-floating rig: fixed-point iterations in which the IK leads
+        the base's predicted reaction to the arms
+        (:mod:`dereps.sim.mujoco.reaction`), so that the grippers reach their
+        world-frame targets while the body turns; 0: the IK assumes the body
+        at its initial pose.  No effect on a fixed base.
     """
 
     nthread: int = 1
@@ -121,8 +128,12 @@ class BackendConfig:
     memory_budget_mb: float = 256.0
     feedforward: bool = True
     ik_options: tuple[tuple[str, Any], ...] = ()
+    reaction_lead: int = 0
 
     def __post_init__(self) -> None:
+        if (isinstance(self.reaction_lead, bool) or not isinstance(self.reaction_lead, int | np.integer)
+                or not 0 <= self.reaction_lead <= 10):
+            raise ConfigError(f"reaction_lead must be an integer in [0, 10], got {self.reaction_lead!r}")
         if not isinstance(self.nthread, int | np.integer) or self.nthread < 1:
             raise ConfigError(f"nthread must be a positive integer, got {self.nthread!r}")
         if self.interpolation not in INTERPOLATIONS:
@@ -376,6 +387,15 @@ class MujocoBackend:
         K = pos.shape[0]
         t0 = _time.perf_counter()
         res = self.rig.ik_trajectory(pos, quat, **dict(self.config.ik_options))
+        if self.layout.floating and self.config.reaction_lead:
+            for _ in range(self.config.reaction_lead):
+                q_lead = np.clip(np.asarray(res.q, dtype=float), *_limits())  # as executed
+                bpos, bquat = predict_base_motion(
+                    self.model, self.layout, self.initial_state(q_lead[:, 0]), t,
+                    official_to_asset(q_lead))
+                lpos, lquat = lead_base_motion(pos, quat, bpos, bquat, self.rig.base_pos,
+                                               self.rig.base_quat)
+                res = self.rig.ik_trajectory(lpos, lquat, **dict(self.config.ik_options))
         ik_time = _time.perf_counter() - t0
         q = np.array(res.q, dtype=float)
         if q.shape != pos.shape[:3] + (7,):
