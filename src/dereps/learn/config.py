@@ -442,7 +442,7 @@ class LearnConfig:
         else:
             values.update({k: v for k, v in table.items() if k not in SWITCHES})
         values.update(per_method.get(chosen, {}))
-        backend = overrides.get("backend") or cls.__dataclass_fields__["backend"].default
+        backend = str(overrides.get("backend") or cls.__dataclass_fields__["backend"].default)
         values.update(per_backend.get(chosen, {}).get(backend, {}))
         if method is not None:
             values.update(switches(method))

@@ -29,13 +29,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dereps.rotations import quat_conjugate, quat_multiply, rotate
+from dereps.sim.mujoco.scene import SceneLayout
 
 __all__ = ["lead_base_motion", "predict_base_motion"]
 
 
 def predict_base_motion(
     model: mujoco.MjModel,
-    layout: object,
+    layout: SceneLayout,
     state0: ArrayLike,
     time: ArrayLike,
     q_asset: ArrayLike,
@@ -67,7 +68,7 @@ def predict_base_motion(
         Orientation of the base body (w, x, y, z), world frame.
     """
     L = layout
-    if not getattr(L, "floating", False):
+    if not L.floating:
         raise ValueError("predict_base_motion needs a free-floating base")
     t = np.asarray(time, dtype=float)
     qa = np.asarray(q_asset, dtype=float)
