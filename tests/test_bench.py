@@ -403,15 +403,17 @@ def test_an_unreachable_ray_cluster_is_reported_and_nothing_written(tmp_path: Pa
     import socket
 
     pytest.importorskip("ray")
-    with socket.socket() as s:  # a free port, closed again: nobody is there
+    # a port held bound but never listened on, for the whole call: connections to it are
+    # refused, and no other process (a parallel test's Ray cluster) can take it meanwhile
+    with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    out = tmp_path / "b"
-    address = f"ray://127.0.0.1:{port}"
-    r = cli("bench", "--task", "assembly", "--backend", "kinematic", "--method", "reps",
-            "--seeds", "1", "--max-updates", "2", "--rollouts", "10", "--no-figures",
-            "--ray", address, "--out", str(out),
-            RAY_CLIENT_INITIAL_CONNECTION_TIMEOUT_S="1", RAY_CLIENT_MAX_CONNECTION_TIMEOUT_S="1")
+        out = tmp_path / "b"
+        address = f"ray://127.0.0.1:{port}"
+        r = cli("bench", "--task", "assembly", "--backend", "kinematic", "--method", "reps",
+                "--seeds", "1", "--max-updates", "2", "--rollouts", "10", "--no-figures",
+                "--ray", address, "--out", str(out),
+                RAY_CLIENT_INITIAL_CONNECTION_TIMEOUT_S="1", RAY_CLIENT_MAX_CONNECTION_TIMEOUT_S="1")
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().splitlines()[-1].startswith(
         f"error: cannot start or reach Ray at {address!r}: ConnectionError")
