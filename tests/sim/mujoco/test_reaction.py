@@ -8,7 +8,7 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
-from dereps.errors import ConfigError, TaskFileError  # noqa: E402
+from dereps.errors import ConfigError, InvalidInputError, TaskFileError  # noqa: E402
 from dereps.robots.rig import Rig  # noqa: E402
 from dereps.rotations import quat_angle, quat_conjugate, quat_multiply, quat_normalize, rotate  # noqa: E402
 from dereps.sim.mujoco import MujocoBackend, SceneOptions  # noqa: E402
@@ -55,11 +55,21 @@ def test_zero_momentum_prediction_follows_the_simulated_base():
     np.testing.assert_allclose(bpos[0], ro.base_pos[0], atol=0.01 * shift.max() + 1e-6)
 
 
-def test_prediction_needs_a_floating_base():
+def test_prediction_needs_a_floating_base_and_agreeing_shapes():
     be = _backend(Rig.space(2, floating=False))
     t, q = _swing(be.rig)
-    with pytest.raises(ValueError, match="free-floating"):
+    with pytest.raises(InvalidInputError, match="free-floating"):
         predict_base_motion(be.model, be.layout, be.initial_state(q[:, 0]), t, official_to_asset(q))
+    be = _backend(Rig.space(2, floating=True))
+    s0 = be.initial_state(q[:, 0])
+    with pytest.raises(InvalidInputError, match="q_asset"):
+        predict_base_motion(be.model, be.layout, s0, t, official_to_asset(q[:, :-1]))
+    bad = official_to_asset(q)
+    bad[0, 3, 0, 0] = np.nan
+    with pytest.raises(InvalidInputError, match="finite"):
+        predict_base_motion(be.model, be.layout, s0, t, bad)
+    with pytest.raises(InvalidInputError, match="increasing"):
+        predict_base_motion(be.model, be.layout, s0, t[::-1], official_to_asset(q))
 
 
 def test_led_targets_land_on_the_world_targets_for_the_displaced_base():

@@ -387,9 +387,10 @@ class MujocoBackend:
         K = pos.shape[0]
         t0 = _time.perf_counter()
         res = self.rig.ik_trajectory(pos, quat, **dict(self.config.ik_options))
-        if self.layout.floating and self.config.reaction_lead:
+        if self.layout.floating:
             for _ in range(self.config.reaction_lead):
                 q_lead = np.clip(np.asarray(res.q, dtype=float), *_limits())  # as executed
+                q_lead[~np.all(np.isfinite(q_lead), axis=(1, 2, 3))] = self._q_init  # as below
                 bpos, bquat = predict_base_motion(
                     self.model, self.layout, self.initial_state(q_lead[:, 0]), t,
                     official_to_asset(q_lead))

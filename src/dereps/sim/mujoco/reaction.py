@@ -28,6 +28,7 @@ import mujoco
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from dereps.errors import InvalidInputError
 from dereps.rotations import quat_conjugate, quat_multiply, rotate
 from dereps.sim.mujoco.scene import SceneLayout
 
@@ -60,6 +61,12 @@ def predict_base_motion(
     substeps : int
         Integration steps per command interval (midpoint rule).
 
+    Raises
+    ------
+    InvalidInputError
+        A fixed base, or shapes of ``state0``, ``time`` and ``q_asset`` that
+        do not agree.
+
     Returns
     -------
     base_pos : ndarray, shape (K, G, 3)
@@ -69,10 +76,18 @@ def predict_base_motion(
     """
     L = layout
     if not L.floating:
-        raise ValueError("predict_base_motion needs a free-floating base")
+        raise InvalidInputError("predict_base_motion needs a free-floating base (layout.floating)")
     t = np.asarray(time, dtype=float)
     qa = np.asarray(q_asset, dtype=float)
     states = np.atleast_2d(np.asarray(state0, dtype=float))
+    A = L.n_arms
+    if t.ndim != 1 or t.size < 2 or not np.all(np.diff(t) > 0):
+        raise InvalidInputError(f"time must be increasing, shape (G,) with G >= 2, got {t.shape}")
+    if qa.shape != (states.shape[0], t.size, A, 7) or not np.all(np.isfinite(qa)):
+        raise InvalidInputError(f"q_asset must be finite with shape (K, G, A, 7) = "
+                                f"({states.shape[0]}, {t.size}, {A}, 7), got {qa.shape}")
+    if not (isinstance(substeps, int | np.integer) and substeps >= 1):
+        raise InvalidInputError(f"substeps must be a positive integer, got {substeps!r}")
     K, G = qa.shape[:2]
     d = mujoco.MjData(model)
     M = np.zeros((model.nv, model.nv))
