@@ -206,7 +206,7 @@ ADDED_OPTIONS = {"cmaes_sigma0": 1.0, "cmaes_diagonal": True, "prompt_learning_r
                  "prompt_sigma0": 1.0, "gn_cov_rate": 0.2, "gn_reuse": 0, "gn_trim": 4.0,
                  "gn_trust_region": False, "gn_weighting": "none", "gn_sampling": "full",
                  "search_pos_std": 0.0, "search_rot_std": 0.0, "search_spacing": 0.5,
-                 "prior_scale": 1.0}
+                 "prior_scale": 1.0, "gn_reference": "median", "gn_tolerance": 0.0}
 
 
 def test_a_config_written_before_loads_and_is_written_back_the_same() -> None:
@@ -242,6 +242,14 @@ def test_the_baselines_hyperparameters_are_settable_and_checked() -> None:
         cfg(optimizer="prompt", revisit=False, expand=False, buffer=False, prompt_learning_rate=0.0)
     with pytest.raises(ConfigError, match="valid samplings are: full, subspace"):
         cfg(gn_sampling="diagonal")
+    t = cfg(optimizer="gauss-newton", revisit=False, expand=False, buffer=False, rollouts=40,
+            gn_trust_region=True, gn_reference="previous", gn_tolerance=1.0)
+    assert (t.baseline_config().reference, t.baseline_config().tolerance) == ("previous", 1.0)
+    assert LearnConfig.from_json(t.to_json()) == t
+    with pytest.raises(ConfigError, match="valid references are: median, previous"):
+        cfg(gn_reference="best")
+    with pytest.raises(ConfigError, match="tolerance must be a finite number >= 0"):
+        cfg(gn_tolerance=-1.0)
     with pytest.raises(ConfigError, match="search_spacing must be a number"):
         cfg(search_spacing="wide")
     with pytest.raises(ConfigError, match="pos_std must be finite and >= 0"):

@@ -255,6 +255,28 @@ def test_the_previous_reference_is_the_kept_mean_not_a_rejected_one() -> None:
             np.testing.assert_array_equal(opt.mean, before)
 
 
+@pytest.mark.parametrize(("reward", "kept"), [(-1.9, True), (-2.0, True), (-2.1, False), (-40.0, False)])
+def test_the_tolerance_keeps_a_mean_within_its_fraction_and_undoes_a_cliff(reward: float, kept: bool) -> None:
+    """tolerance 1 keeps a mean whose cost at most doubles the kept one's (-1 -> -2), not more."""
+    A, b, prior = _linear()
+    opt = GaussNewton(prior, GaussNewtonConfig(n_rollouts=20, trust_region=True, reference="previous",
+                                               tolerance=1.0))
+    opt.tell_mean(-1.0)
+    W = opt.ask(np.random.default_rng(0))
+    E = W @ A.T - b
+    opt.tell(W, -np.sum(E**2, axis=1), residuals=E)
+    assert opt.tell_mean(reward) is kept
+    assert opt._kl_scale == (1.0 if kept else 0.5)
+    if not kept:
+        np.testing.assert_array_equal(opt.mean, prior.mean)
+
+
+@pytest.mark.parametrize("tolerance", [-0.1, np.inf, np.nan])
+def test_a_bad_tolerance_is_refused(tolerance: float) -> None:
+    with pytest.raises(ConfigError, match="tolerance"):
+        GaussNewtonConfig(tolerance=tolerance)
+
+
 def test_predictive_weights_know_a_linear_column_from_a_jump_and_from_noise() -> None:
     """Q^2 is 1 for an exactly linear column, about 0 for noise, low for a step; equal to brute-force LOO."""
     rng = np.random.default_rng(4)

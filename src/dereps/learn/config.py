@@ -72,13 +72,13 @@ OPTIONS = ("task", "backend", "optimizer", "seed", "max_updates", "rollouts", "k
            "buffer_capacity", "buffer_decay", "revisit_mode", "cov_floor", "threads",
            "cmaes_sigma0", "cmaes_diagonal", "prompt_learning_rate", "prompt_sigma0", "gn_cov_rate",
            "gn_reuse", "gn_trim", "gn_trust_region", "gn_weighting", "gn_sampling", "search_pos_std",
-           "search_rot_std", "search_spacing", "prior_scale")
+           "search_rot_std", "search_spacing", "prior_scale", "gn_reference", "gn_tolerance")
 
 _INTS = ("seed", "max_updates", "rollouts", "n_basis", "n_demos", "threads", "expansion_window",
          "buffer_capacity", "gn_reuse")
 _FLOATS = ("kl_bound", "expansion_factor", "expansion_threshold", "buffer_mix", "buffer_decay",
            "cov_floor", "cmaes_sigma0", "prompt_learning_rate", "prompt_sigma0", "gn_cov_rate", "gn_trim",
-           "search_pos_std", "search_rot_std", "search_spacing", "prior_scale")
+           "search_pos_std", "search_rot_std", "search_spacing", "prior_scale", "gn_tolerance")
 _BOOLS = ("revisit", "expand", "buffer", "lfd", "stop_at_threshold", "cmaes_diagonal", "gn_trust_region")
 
 
@@ -107,7 +107,8 @@ def _checked_options(v: dict[str, Any]) -> dict[str, Any]:
         if not isinstance(v[name], (bool, np.bool_)):
             raise ConfigError(f"{name} must be true or false, got {v[name]!r}")
         v[name] = bool(v[name])
-    for name in ("backend", "optimizer", "revisit_mode", "gn_weighting", "gn_sampling", "demos"):
+    for name in ("backend", "optimizer", "revisit_mode", "gn_weighting", "gn_sampling", "gn_reference",
+                 "demos"):
         x = v[name]
         if not isinstance(x, str) and not (name == "demos" and x is None):
             raise ConfigError(f"{name} must be a string, got {x!r}")
@@ -214,6 +215,11 @@ class LearnConfig:
         level (float), trust region (bool), weighting of the error vector's
         components and where it samples (str)
         (:class:`~dereps.search.gauss_newton.GaussNewtonConfig`).
+    gn_reference, gn_tolerance : str, float
+        The Gauss-Newton trust region's reference (``"median"`` of the
+        samples' rewards or the ``"previous"`` mean's) and the fraction of
+        its magnitude a kept mean may fall short of it by (used with
+        ``gn_trust_region``).
     search_pos_std, search_rot_std, search_spacing : float
         The task-shaped search space (:mod:`dereps.search_space`): prior
         variance added around the task's key instants, m and rad of
@@ -285,6 +291,8 @@ class LearnConfig:
     search_rot_std: float = 0.0
     search_spacing: float = 0.5
     prior_scale: float = 1.0
+    gn_reference: str = "median"
+    gn_tolerance: float = 0.0
     search: REPSConfig | None = field(init=False, repr=False, compare=False)
     expansion: ExpandedSearch = field(init=False, repr=False, compare=False)
     buffering: BufferConfig = field(init=False, repr=False, compare=False)
@@ -311,7 +319,8 @@ class LearnConfig:
             from dereps.search.gauss_newton import GaussNewtonConfig
 
             GaussNewtonConfig(cov_rate=self.gn_cov_rate, reuse=self.gn_reuse, trim=self.gn_trim,
-                              weighting=self.gn_weighting, sampling=self.gn_sampling)
+                              weighting=self.gn_weighting, sampling=self.gn_sampling,
+                              reference=self.gn_reference, tolerance=self.gn_tolerance)
         _ = self.search_space  # checks its ranges
 
     @property
@@ -337,7 +346,8 @@ class LearnConfig:
             return GaussNewtonConfig(kl_bound=self.kl_bound, n_rollouts=self.rollouts,
                                      cov_rate=self.gn_cov_rate, reuse=self.gn_reuse,
                                      trim=self.gn_trim, trust_region=self.gn_trust_region,
-                                     weighting=self.gn_weighting, sampling=self.gn_sampling)
+                                     weighting=self.gn_weighting, sampling=self.gn_sampling,
+                                     reference=self.gn_reference, tolerance=self.gn_tolerance)
         return None
 
     def reps_config(self, reward_reference: float = 0.0) -> REPSConfig:

@@ -75,7 +75,16 @@ level are left out), so a model of ``d`` directions needs fewer fresh
 rollouts per update.  With ``trust_region``, an update whose mean does
 worse than ``reference`` is undone (the covariance kept) and the KL bound
 halved for the next update (doubled again, up to ``kl_bound``, after a kept
-one).
+one).  ``tolerance`` lets the kept mean's cost grow by that fraction before
+a step is undone::
+
+    keep  iff  R(mu') >= R_ref - tolerance |R_ref|
+
+With ``reference = "previous"`` and a tolerance of about 1 this undoes the
+steps that cross a contact's cliff (a peg that lands on the slot's rim
+multiplies the cost by tens) and keeps the ones whose cost the model's
+error changes by a fraction, which a strict comparison (tolerance 0) would
+also undo, stalling the search on a deterministic but rough reward.
 
 Each update needs ``K`` rollouts plus the learning loop's one of the mean;
 ``K`` can be much smaller than REPS's (``2 d`` to ``4 d`` rollouts fit a
@@ -134,6 +143,9 @@ class GaussNewtonConfig:
     reference : {"median", "previous"}
         The trust region's reference: the median reward of the update's
         samples, or the reward of the previous mean.
+    tolerance : float
+        Fraction of ``|reference|`` by which a kept mean's reward may fall
+        short of the reference (>= 0; module docstring).
     reuse : int
         Earlier batches whose rollouts also enter the fit (>= 0).
     weighting : {"none", "press"}
@@ -157,6 +169,7 @@ class GaussNewtonConfig:
     trust_region: bool = False
     trim: float = 4.0
     reference: str = "median"
+    tolerance: float = 0.0
     reuse: int = 0
     weighting: str = "none"
     sampling: str = "full"
@@ -178,6 +191,8 @@ class GaussNewtonConfig:
             raise ConfigError(f"trim must be > 1 (inf: keep every rollout), got {self.trim}")
         if self.reference not in REFERENCES:
             raise UnknownNameError("reference", self.reference, REFERENCES)
+        if not (np.isfinite(self.tolerance) and self.tolerance >= 0):
+            raise ConfigError(f"tolerance must be a finite number >= 0, got {self.tolerance}")
         if isinstance(self.reuse, bool) or int(self.reuse) != self.reuse or self.reuse < 0:
             raise ConfigError(f"reuse must be an integer >= 0, got {self.reuse}")
         if self.weighting not in WEIGHTINGS:
@@ -454,10 +469,11 @@ class GaussNewton:
         """Report the reward of one rollout of :attr:`mean`; the trust region's verdict.
 
         With ``trust_region``, the new mean is kept if ``reward`` is at
-        least the reference (``reference = "median"``: the median reward of
-        the update's samples, i.e. it does better than the search
-        distribution it came from typically did; ``"previous"``: the reward
-        of the mean kept before it), and the KL bound's scale doubles (at
+        least the reference less ``tolerance`` times its magnitude
+        (``reference = "median"``: the median reward of the update's
+        samples, i.e. it does better than the search distribution it came
+        from typically did; ``"previous"``: the reward of the mean kept
+        before it), and the KL bound's scale doubles (at
         most 1); otherwise the previous mean is restored, the new covariance
         kept, and the scale halves (at least 1/64).  The median is the
         default reference: with contacts a single rollout of a mean can be
@@ -479,7 +495,8 @@ class GaussNewton:
         if diag is None or diag.accepted is not None:
             self._kept_reward = r
             return True
-        keep = not self.config.trust_region or r >= self._reference
+        ref = self._reference
+        keep = not self.config.trust_region or r >= ref - self.config.tolerance * abs(ref)
         lo, hi = KL_SCALE_RANGE
         if keep:
             self._kept_reward = r

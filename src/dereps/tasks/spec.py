@@ -70,7 +70,7 @@ LEARN_KEYS: dict[str, str] = {
     "prompt_sigma0": "float", "gn_cov_rate": "float", "gn_reuse": "int", "gn_trim": "float",
     "gn_trust_region": "bool", "gn_weighting": "str", "gn_sampling": "str",
     "search_pos_std": "float", "search_rot_std": "float", "search_spacing": "float",
-    "prior_scale": "float",
+    "prior_scale": "float", "gn_reference": "str", "gn_tolerance": "float",
 }
 RIG_LAYOUTS = ("dual_panda", "space")
 #: How a recorded demonstration's time maps onto the task's duration (``[demonstrations] timing``).
