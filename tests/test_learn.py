@@ -206,7 +206,8 @@ ADDED_OPTIONS = {"cmaes_sigma0": 1.0, "cmaes_diagonal": True, "prompt_learning_r
                  "prompt_sigma0": 1.0, "gn_cov_rate": 0.2, "gn_reuse": 0, "gn_trim": 4.0,
                  "gn_trust_region": False, "gn_weighting": "none", "gn_sampling": "full",
                  "search_pos_std": 0.0, "search_rot_std": 0.0, "search_spacing": 0.5,
-                 "prior_scale": 1.0, "gn_reference": "median", "gn_tolerance": 0.0}
+                 "prior_scale": 1.0, "gn_reference": "median", "gn_tolerance": 0.0,
+                 "start": "prior"}
 
 
 def test_a_config_written_before_loads_and_is_written_back_the_same() -> None:
@@ -304,6 +305,28 @@ def test_prior_scale_scales_the_prior_std_before_the_search_space_is_added() -> 
             dataclasses.replace(plain, prior_scale=bad)
     with pytest.raises(ConfigError, match="prior_scale must be a number"):
         dataclasses.replace(plain, prior_scale="small")
+
+
+def test_a_conditioned_start_moves_the_mean_onto_the_targets_and_keeps_the_spread() -> None:
+    """start = "conditioned": the conditioned ProMP's mean (its TCP on every target) with the prior's covariance."""
+    from dereps.learn.build import build_skill
+    from dereps.skill import condition_on_task
+
+    plain = cfg(task="assembly", optimizer="gauss-newton", revisit=False, expand=False, buffer=False,
+                rollouts=40, prior_scale=0.5)
+    cond = dataclasses.replace(plain, start="conditioned")
+    skill, promp, _, p0 = build_skill(plain)
+    _, _, _, p1 = build_skill(cond)
+    np.testing.assert_array_equal(p1.cov, p0.cov)
+    np.testing.assert_allclose(p1.mean, condition_on_task(promp, skill.task).mean, rtol=0, atol=1e-12)
+    layout = skill.promp.layout
+    for tp in skill.task.targets:  # the mean's position trajectory passes through every target
+        traj, _ = skill.promp.trajectories(p1.mean, np.array([tp.time / skill.task.duration]))
+        pos = traj[0, list(layout.indices(f"arm{tp.arm}.pos"))]
+        np.testing.assert_allclose(pos, tp.pos, rtol=0, atol=1e-6)
+    assert LearnConfig.from_json(cond.to_json()) == cond
+    with pytest.raises(ConfigError, match="valid starts are: conditioned, prior"):
+        dataclasses.replace(plain, start="demos")
 
 
 def test_the_config_composes_the_search_configs() -> None:

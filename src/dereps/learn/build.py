@@ -51,8 +51,9 @@ def build_skill(
         reference of the shape metrics).
     demos : tuple of Demonstration
     prior : Gaussian
-        The initial search distribution (LfD prior, or the broad prior),
-        its covariance scaled by ``config.prior_scale**2``, with the
+        The initial search distribution (LfD prior, or the broad prior;
+        with ``config.start = "conditioned"`` its mean conditioned on the
+        task's targets), its covariance scaled by ``config.prior_scale**2``, with the
         task-shaped search space's covariance added where the
         config asks for it (:mod:`dereps.search_space`).
     """
@@ -110,7 +111,12 @@ def build_skill(
     cov = config.prior_scale**2 * prior_promp.cov  # the exploration scale (LearnConfig.prior_scale)
     if config.search_space.active:  # the task-shaped search space (dereps.search_space)
         cov = cov + task_covariance(prior_promp, task, config.search_space)
-    return Skill(task, prior_promp, backend), promp, demos, Gaussian(prior_promp.mean, cov)
+    mean = prior_promp.mean
+    if config.start == "conditioned" and config.optimizer != "condition":
+        from dereps.skill import condition_on_task
+
+        mean = condition_on_task(prior_promp, task).mean  # LfD's mean, the prior's spread
+    return Skill(task, prior_promp, backend), promp, demos, Gaussian(mean, cov)
 
 
 def check_timing(task: TaskSpec) -> None:

@@ -29,6 +29,8 @@ __all__ = ["LearnConfig", "METHODS", "SWITCHES", "OPTIMIZERS", "OPTIONS", "confi
 
 #: Optimisers of the weight vector (``"condition"``: none, learning from demonstration only).
 OPTIMIZERS = ("reps", "cmaes", "prompt", "condition", "gauss-newton")
+#: Where the search's mean starts (:attr:`LearnConfig.start`).
+STARTS = ("prior", "conditioned")
 
 #: Methods by name: (optimizer, revisit, expand, buffer, lfd).
 METHODS: dict[str, tuple[str, bool, bool, bool, bool]] = {
@@ -72,7 +74,7 @@ OPTIONS = ("task", "backend", "optimizer", "seed", "max_updates", "rollouts", "k
            "buffer_capacity", "buffer_decay", "revisit_mode", "cov_floor", "threads",
            "cmaes_sigma0", "cmaes_diagonal", "prompt_learning_rate", "prompt_sigma0", "gn_cov_rate",
            "gn_reuse", "gn_trim", "gn_trust_region", "gn_weighting", "gn_sampling", "search_pos_std",
-           "search_rot_std", "search_spacing", "prior_scale", "gn_reference", "gn_tolerance")
+           "search_rot_std", "search_spacing", "prior_scale", "gn_reference", "gn_tolerance", "start")
 
 _INTS = ("seed", "max_updates", "rollouts", "n_basis", "n_demos", "threads", "expansion_window",
          "buffer_capacity", "gn_reuse")
@@ -108,7 +110,7 @@ def _checked_options(v: dict[str, Any]) -> dict[str, Any]:
             raise ConfigError(f"{name} must be true or false, got {v[name]!r}")
         v[name] = bool(v[name])
     for name in ("backend", "optimizer", "revisit_mode", "gn_weighting", "gn_sampling", "gn_reference",
-                 "demos"):
+                 "start", "demos"):
         x = v[name]
         if not isinstance(x, str) and not (name == "demos" and x is None):
             raise ConfigError(f"{name} must be a string, got {x!r}")
@@ -127,6 +129,8 @@ def _checked_options(v: dict[str, Any]) -> dict[str, Any]:
         raise UnknownNameError("backend", v["backend"], BACKENDS)
     if v["optimizer"] not in OPTIMIZERS:
         raise UnknownNameError("optimizer", v["optimizer"], OPTIMIZERS)
+    if v["start"] not in STARTS:
+        raise UnknownNameError("start", v["start"], STARTS)
     if v["optimizer"] != "reps" and (v["revisit"] or v["expand"] or v["buffer"]):
         raise ConfigError(
             f"the search mechanisms belong to REPS; turn them off for optimizer {v['optimizer']!r}"
@@ -220,6 +224,16 @@ class LearnConfig:
         samples' rewards or the ``"previous"`` mean's) and the fraction of
         its magnitude a kept mean may fall short of it by (used with
         ``gn_trust_region``).
+    start : {"prior", "conditioned"}
+        Where the search's mean starts: the prior's mean (the
+        demonstrations' ProMP, or the broad prior without LfD), or that
+        mean conditioned on the task's targets
+        (:func:`dereps.skill.condition_on_task`, what ``promp-condition``
+        executes), with the prior's covariance unchanged.  LfD then
+        already puts each arm on its target points where the demonstrated
+        motion allows, and the search spends its rollouts on what the
+        conditioning cannot know (contacts, grasp offsets, the base's
+        reaction).
     search_pos_std, search_rot_std, search_spacing : float
         The task-shaped search space (:mod:`dereps.search_space`): prior
         variance added around the task's key instants, m and rad of
@@ -293,6 +307,7 @@ class LearnConfig:
     prior_scale: float = 1.0
     gn_reference: str = "median"
     gn_tolerance: float = 0.0
+    start: str = "prior"
     search: REPSConfig | None = field(init=False, repr=False, compare=False)
     expansion: ExpandedSearch = field(init=False, repr=False, compare=False)
     buffering: BufferConfig = field(init=False, repr=False, compare=False)

@@ -71,6 +71,7 @@ LEARN_KEYS: dict[str, str] = {
     "gn_trust_region": "bool", "gn_weighting": "str", "gn_sampling": "str",
     "search_pos_std": "float", "search_rot_std": "float", "search_spacing": "float",
     "prior_scale": "float", "gn_reference": "str", "gn_tolerance": "float",
+    "start": "str",
 }
 RIG_LAYOUTS = ("dual_panda", "space")
 #: How a recorded demonstration's time maps onto the task's duration (``[demonstrations] timing``).
