@@ -84,7 +84,7 @@ def test_builtin_space_tasks_load(name: str, n_arms: int) -> None:
 def test_rig_keys_reach_the_rig() -> None:
     data = _data("space_assembly3")
     data["rig"].update(n_arms=3, mass=350.0, radius=0.45, inertia=[70.0, 50.0, 45.0],
-                       half_size=[0.3, 0.5, 0.5], floating=False)
+                       half_size=[0.3, 0.5, 0.5], floating=False, reaction_lead=0)
     rig = parse_task(data).rig.build()
     assert rig.floating is None and rig.in_space
     pos, _ = rig.arm_base_world()
