@@ -318,12 +318,20 @@ def test_a_conditioned_start_moves_the_mean_onto_the_targets_and_keeps_the_sprea
     skill, promp, _, p0 = build_skill(plain)
     _, _, _, p1 = build_skill(cond)
     np.testing.assert_array_equal(p1.cov, p0.cov)
+    np.testing.assert_array_equal(p0.mean, promp.mean)  # "prior": the demonstrations' mean
     np.testing.assert_allclose(p1.mean, condition_on_task(promp, skill.task).mean, rtol=0, atol=1e-12)
     layout = skill.promp.layout
-    for tp in skill.task.targets:  # the mean's position trajectory passes through every target
-        traj, _ = skill.promp.trajectories(p1.mean, np.array([tp.time / skill.task.duration]))
-        pos = traj[0, list(layout.indices(f"arm{tp.arm}.pos"))]
-        np.testing.assert_allclose(pos, tp.pos, rtol=0, atol=1e-6)
+
+    def miss(mean: np.ndarray) -> float:
+        """Largest distance (m) of the mean's TCP from a target at the target's time."""
+        out = 0.0
+        for tp in skill.task.targets:
+            traj, _ = skill.promp.trajectories(mean, np.array([tp.time / skill.task.duration]))
+            out = max(out, float(np.linalg.norm(traj[0, list(layout.indices(f"arm{tp.arm}.pos"))] - tp.pos)))
+        return out
+
+    assert miss(p0.mean) > 1e-3  # the demonstrations' mean misses (their key bias) ...
+    assert miss(p1.mean) < 1e-6  # ... the conditioned one passes through every target
     assert LearnConfig.from_json(cond.to_json()) == cond
     with pytest.raises(ConfigError, match="valid starts are: conditioned, prior"):
         dataclasses.replace(plain, start="demos")
@@ -458,6 +466,17 @@ def test_the_floating_panel_task_starts_at_half_the_demonstrations_spread() -> N
         assert LearnConfig.for_task("space_assembly3", method=method, backend="kinematic").prior_scale == 0.5
     for task in ("assembly", "grasp", "space_capture4"):
         assert LearnConfig.for_task(task, backend="kinematic").prior_scale == 1.0
+
+
+def test_the_assemblies_gauss_newton_search_starts_conditioned_and_the_others_do_not() -> None:
+    """[learn."gauss-newton"] start of assembly.toml and space_assembly3.toml; the grasp and other methods keep the prior."""
+    for task in ("assembly", "space_assembly3"):
+        for backend in ("kinematic", "mujoco"):
+            assert LearnConfig.for_task(task, backend=backend).start == "conditioned"
+        for method in ("dereps", "reps", "cmaes"):
+            assert LearnConfig.for_task(task, method=method, backend="kinematic").start == "prior"
+    assert LearnConfig.for_task("grasp", backend="kinematic").start == "prior"
+    assert LearnConfig.for_task("assembly", backend="kinematic", start="prior").start == "prior"  # the caller wins
 
 
 def test_builtin_defaults_are_what_the_summary_records(tmp_path: Path) -> None:
