@@ -86,7 +86,7 @@ def check_results_schema(res: dict[str, Any]) -> None:
         _num(m["rollouts_to_threshold_median"], f"{w}.rollouts_to_threshold_median", null=True)
         assert isinstance(m["final_metrics_median"], dict)
         for k, v in m["final_metrics_median"].items():
-            assert k.endswith(("_m", "_rad")), k
+            assert k.endswith(("_m", "_rad", "_usage")), k
             _num(v, f"{w}.final_metrics_median.{k}")
         _num(m["shape_distance_median"], f"{w}.shape_distance_median", null=True)
         _num(m["wall_s_median"], f"{w}.wall_s_median", null=True)
@@ -111,7 +111,7 @@ def check_results_schema(res: dict[str, Any]) -> None:
             _num(r["max_kl"], rw)
             _num(r["wall_s"], rw)
             assert 0 <= r["updates"] <= res["max_updates"]
-            assert all(k.endswith(("_m", "_rad")) for k in r["metrics"])
+            assert all(k.endswith(("_m", "_rad", "_usage")) for k in r["metrics"])
             for v in r["metrics"].values():
                 _num(v, rw)
             for k in ("history", "trajectory", "spec"):

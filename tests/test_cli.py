@@ -165,7 +165,7 @@ def files(tmp_path_factory) -> dict[str, Path]:
     out["huge_demo_pos"] = npz("huge_demo_pos", poses_0=far)
     out["two_steps"] = npz("two_steps", **{f"{k}_{i}": base[f"{k}_{i}"][:2]
                                            for k in ("time", "poses") for i in range(3)})
-    out["deep"] = _write(d / "deep.toml", src.replace("n_steps = 100", "n_steps = " + "[" * 3000
+    out["deep"] = _write(d / "deep.toml", src.replace("n_steps = 125", "n_steps = " + "[" * 3000
                                                        + "]" * 3000, 1))
     return out
 
@@ -202,9 +202,9 @@ BAD = [
     (["learn", "--task-file", "FILE:bad_toml"], "not valid TOML"),
     (["learn", "--task-file", "FILE:unknown_key"], "task.colour"),
     (["learn", "--task-file", "FILE:negative_tolerance"], "tolerance"),
-    (["learn", "--task-file", "FILE:t2_le_t1"], "(dock, arm 1) at t2 = 1.5 s must come after arm 1's grasp at t1 = 1.5 s"),
+    (["learn", "--task-file", "FILE:t2_le_t1"], "(dock, arm 1) at t2 = 2 s must come after arm 1's grasp at t1 = 2 s"),
     (["learn", "--task-file", "FILE:unreachable"],
-     "key pose(s) out of reach: arm 1 at demonstrator.keys[2] (t = 1.5 s, pos [1.6, -0.2, 0.3] m)"),
+     "key pose(s) out of reach: arm 1 at demonstrator.keys[2] (t = 2 s, pos [1.6, -0.2, 0.3] m)"),
     (["learn", "--demos", "FILE:missing"], "nope.npz"),
     (["learn", "--demos", "FILE:truncated"], "truncated.npz"),
     (["learn", "--demos", "FILE:wrong_key"], "unexpected key(s) 'pose_1'"),
@@ -228,7 +228,7 @@ BAD = [
     (["render", "FILE:missing_dir"], "missing_dir"),
     # hostile inputs (each used to hang, run out of memory or print a traceback)
     (["learn", "--rollouts", "1000000000"], "rollouts (K) must be an integer in [2, 100000], got 1000000000"),
-    (["learn", "--rollouts", "90000"], "rollouts K = 90000 (100 steps, 2 arms, 420 weights) needs about"),
+    (["learn", "--rollouts", "90000"], "rollouts K = 90000 (125 steps, 2 arms, 420 weights) needs about"),
     (["learn", "--n-basis", "10000"], "n_basis (basis functions per DoF) must be an integer in [2, 1000], got 10000"),
     (["learn", "--method", "dereps", "--n-basis", "900"], "n_basis = 900 (12600 weights for 2 arms, K = 100) needs about 7.12 GiB of memory; the limit is 4 GiB: lower n_basis"),
     (["learn", "--n-demos", "100000000"], "n_demos must be an integer in [2, 10000], got 100000000"),
@@ -239,7 +239,7 @@ BAD = [
     (["learn", "--demos", "FILE:zero_csv"], "demo_001.csv: is a device; demonstrations are read from regular files only"),
     (["learn", "--task-file", "FILE:fifo_task"], "fifo.toml' is not a regular file"),
     (["learn", "--task-file", "FILE:hold_1e9"], "hold.toml: demonstrator: 30 demonstrations of 1e+09 s"),
-    (["learn", "--task-file", "FILE:dt_1e-9"], "dt.toml: demonstrator: 30 demonstrations of 4 s (to the end of the last key's hold) sampled every dt = 1e-09 s"),
+    (["learn", "--task-file", "FILE:dt_1e-9"], "dt.toml: demonstrator: 30 demonstrations of 5 s (to the end of the last key's hold) sampled every dt = 1e-09 s"),
     (["learn", "--task-file", "FILE:int_beyond_int64"], "bigint.toml: task.n_steps = 1180591620717411303424 is out of range [10, 10000]"),
     (["learn", "--task-file", "FILE:huge_pos"], "huge.toml: targets[0].pos has an entry beyond +-1000"),
     (["learn", "--task-file", "FILE:deep"], "deep.toml: not valid TOML: nested too deeply"),

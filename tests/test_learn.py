@@ -41,7 +41,7 @@ from dereps.skill import Skill
 from dereps.tasks.spec import builtin_tasks
 
 SUMMARY_KEYS = {"task", "backend", "method", "seed", "updates", "rollouts", "success",
-                "updates_to_threshold", "metrics", "reward", "wall_s", "max_kl"}
+                "updates_to_threshold", "metrics", "reward", "wall_s", "max_kl", "joint_limits"}
 OUTPUTS = ("summary.json", "history.csv", "policy.npz", "trajectory.npz", "demos.npz")
 KL_TOL = 1e-6
 
@@ -97,7 +97,9 @@ def test_short_run_improves_the_mean_and_writes_every_output(run12: Path) -> Non
     assert (s["task"], s["backend"], s["method"], s["seed"]) == ("assembly", "kinematic", "dereps", 0)
     assert s["updates"] == 12 and isinstance(s["success"], bool)
     assert s["updates_to_threshold"] is None or isinstance(s["updates_to_threshold"], int)
-    assert s["metrics"] and all(k.endswith(("_m", "_rad")) for k in s["metrics"])
+    assert s["metrics"] and all(k.endswith(("_m", "_rad", "_usage")) for k in s["metrics"])
+    assert [e["kind"] for e in s["joint_limits"]] == ["position", "velocity", "acceleration", "jerk"]
+    assert all(0 <= e["usage"] < 1 and 1 <= e["joint"] <= 7 for e in s["joint_limits"])
     assert all(np.isfinite(v) for v in s["metrics"].values())
     # K per update plus one mean test per update (plus re-tests after a revisit) plus the initial test
     assert s["rollouts"] >= 12 * 21 + 1

@@ -23,8 +23,11 @@ def _promp(task, n_basis: int = 30) -> ProMP:
 
 def test_the_key_instants_are_the_targets_and_the_sampled_transport() -> None:
     grasp = load_task("grasp")
-    assert key_instants(grasp, 0.5) == (1.6, 2.0, 2.5, 3.0, 3.5, 4.0)
-    assert key_instants(grasp, 0.7) == pytest.approx((1.6, 2.0, 2.0 + 2 / 3, 2.0 + 4 / 3, 4.0))  # ceil(2/0.7) + 1
+    # the grasp at 2.0 s, then the transport [2.4, 5.0] s every <= spacing
+    assert key_instants(grasp, 0.5) == pytest.approx(
+        (2.0,) + tuple(2.4 + 2.6 * np.arange(7) / 6))  # ceil(2.6 / 0.5) + 1 = 7
+    assert key_instants(grasp, 0.7) == pytest.approx(
+        (2.0,) + tuple(2.4 + 2.6 * np.arange(5) / 4))  # ceil(2.6 / 0.7) + 1 = 5
     asm = load_task("assembly")
     assert key_instants(asm, 0.5) == tuple(sorted({p.time for p in asm.targets}))
     with pytest.raises(ConfigError, match="spacing must be finite and > 0"):

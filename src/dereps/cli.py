@@ -280,6 +280,11 @@ def learn(
                f"rollouts: {res.rollouts}, {res.wall_s:.1f} s)")
     for k, v in res.metrics.items():
         typer.echo(f"  {k:32s} {v:.3e}")
+    if res.joint_limits:
+        from dereps.robots.joint_limits import describe_usage
+
+        worst = max(res.joint_limits, key=lambda e: float(e["usage"]))
+        typer.echo(f"  closest to a joint limit: {describe_usage(worst)}")
     typer.echo(f"results in {out}/ (summary.json, history.csv, policy.npz, figures/)")
 
 

@@ -164,7 +164,7 @@ class DualArmTaskEnv(gym.Env):
                                    pos_bound=float(np.float32(pos_bound)),
                                    rot_bound=float(np.float32(rot_bound)))
         self.terminate_on_failure = bool(terminate_on_failure)
-        lo, hi = self.stepper.layout.bounds()
+        lo, hi = self.stepper.layout.bounds(limits=self.stepper.rig.limits)
         self.observation_space: spaces.Box = spaces.Box(
             lo.astype(np.float32), hi.astype(np.float32), dtype=np.float32)
         b = self.stepper.action_bounds.reshape(-1).astype(np.float32)

@@ -1,12 +1,12 @@
-"""Can a robot follow a skill: its TCP poses at any time, and the joint speeds they need.
+"""Can a robot follow a skill: its TCP poses at any time, and the joint limits they need.
 
 A skill's ProMP is a continuous function of the phase, so its poses can be
 sampled at any rate (:func:`skill_poses`, the reproduction of
-:meth:`dereps.skill.Skill.command` at other times).  :func:`speed_warnings`
+:meth:`dereps.skill.Skill.command` at other times).  :func:`limit_warnings`
 solves the IK of the demonstrations' mean and of the skill conditioned on
-the task's targets and names every joint that would move faster than the
-Panda can (:mod:`dereps.robots.joint_trajectory`): a backend lags behind
-such a command, and a real robot refuses it.
+the task's targets and names every joint whose command would use more of the
+robot's speed, acceleration or jerk limits than the task allows: a backend
+rate-limits such a command, and a real robot refuses it.
 """
 
 from __future__ import annotations
@@ -16,12 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from dereps.robots.joint_trajectory import joint_trajectory, limit_violations
-
-__all__ = ["uniform_times", "skill_poses", "speed_warnings", "SPEED_CHECK_RATE"]
-
-#: Sample rate of the joint speed check of :func:`speed_warnings`, Hz.
-SPEED_CHECK_RATE = 100.0
+__all__ = ["uniform_times", "skill_poses", "limit_warnings"]
 
 
 def uniform_times(duration: float, rate: float) -> NDArray[np.float64]:
@@ -47,34 +42,41 @@ def skill_poses(skill: Any, weights: NDArray[np.float64],
     return dofs_to_poses(dofs)
 
 
-def speed_warnings(skill: Any, demo_promp: Any) -> list[str]:
-    """Joints the demonstrations' mean or the conditioned skill would move faster than the Panda can.
+def limit_warnings(skill: Any, demo_promp: Any) -> list[str]:
+    """What of the demonstrations' mean or the conditioned skill the robot's joints cannot do.
 
     Both trajectories (the demonstrations' ProMP mean, and that ProMP
     conditioned on the task's targets, :func:`dereps.skill.condition_on_task`)
-    are sampled at :data:`SPEED_CHECK_RATE` on the task's duration and
-    solved by the backends' IK; every joint whose speed exceeds ``QD_MAX``
-    is named with its largest speed, when, and the limit.  A backend
-    executing such a command lags behind it (the kinematic backend
-    rate-limits the joints), so the skill has to make up the lag.
+    are commanded on the task's grid and solved by the backends' IK; the
+    joint command's use of the rig's limits
+    (:func:`~dereps.robots.joint_limits.command_usage`) is compared with the
+    task's limit thresholds (``joint_speed_usage``, ...).  A start beyond
+    them is a start the learner first has to bring back within the limits
+    (and a backend rate-limits such a command).
 
     Returns
     -------
     list of str
-        One message per trajectory that is too fast (empty: both are within the limits).
+        One message per trajectory beyond a threshold, naming every kind
+        beyond it with its arm, joint, value, time and limit (empty: both
+        within).
     """
+    from dereps.robots.joint_limits import KINDS, USAGE_METRICS, command_usage, describe_usage
     from dereps.skill import condition_on_task
 
-    cond = condition_on_task(demo_promp, skill.task)
-    t = uniform_times(skill.task.duration, SPEED_CHECK_RATE)
-    pos, quat = skill_poses(skill, np.array([demo_promp.mean, cond.mean]), t)
+    task = skill.task
+    rig = skill.backend.rig
+    cond = condition_on_task(demo_promp, task)
+    cmd = skill.command(np.array([demo_promp.mean, cond.mean]))
+    ik = rig.ik_trajectory(cmd.pos, cmd.quat)
+    usage = command_usage(cmd.time, ik.q, rig.limits)
     out = []
     for k, what in enumerate(("the demonstrations' mean", "the skill conditioned on the targets")):
-        tr = joint_trajectory(skill.backend.rig, t, pos[k], quat[k])
-        fast = limit_violations(tr, kinds=("velocity",))
-        if fast:
-            joints = ", ".join(f"{v.joint} {abs(v.value):.3g} rad/s at t = {v.time:.2f} s "
-                               f"(limit {abs(v.limit):.4g} rad/s)" for v in fast)
-            out.append(f"{what} is too fast for the robot: {joints}; the robot will lag behind "
-                       "it (slower demonstrations or a longer task.duration help)")
+        worst = usage.worst(k, rig.arm_names, rig.limits)
+        beyond = [e for c, e in zip(KINDS, worst, strict=True)
+                  if float(e["usage"]) > task.thresholds.get(USAGE_METRICS[c], 1.0)]  # type: ignore[arg-type]
+        if beyond:
+            out.append(f"{what} needs more than the task allows of the robot's joint limits "
+                       f"({rig.limits.name}): " + "; ".join(describe_usage(e) for e in beyond)
+                       + " (slower demonstrations or a longer task.duration help)")
     return out

@@ -7,6 +7,7 @@ import pytest
 
 from dereps.errors import ConfigError, InvalidInputError
 from dereps.robots import ArmMount, FloatingBase, Rig, panda
+from dereps.robots.joint_limits import FR3
 from dereps.robots.panda import Q_HOME, Q_MAX, Q_MIN
 from dereps.rotations import (
     quat_angle,
@@ -153,8 +154,12 @@ def test_config_validation() -> None:
         ArmMount("a", np.zeros(3), np.zeros(4))
     with pytest.raises(ConfigError, match="shape"):
         ArmMount("a", np.zeros(2), [1, 0, 0, 0])
-    with pytest.raises(ConfigError, match="limits"):
-        ArmMount("a", np.zeros(3), [1, 0, 0, 0], q_init=np.zeros(7))
+    with pytest.raises(ConfigError, match="panda joint limits"):  # joint 4 must be < 0
+        Rig((ArmMount("a", np.zeros(3), [1, 0, 0, 0], q_init=np.zeros(7)),))
+    with pytest.raises(ConfigError, match="fr3 joint limits"):  # joint 6 must be > 0.5445
+        Rig.dual_panda(q_init=[0, 0, 0, -2.0, 0, 0.2, 0.0], limits=FR3)
+    with pytest.raises(ConfigError, match="JointLimits"):
+        Rig((ArmMount("a", np.zeros(3), [1, 0, 0, 0]),), limits="fr3")  # type: ignore[arg-type]
     with pytest.raises(ConfigError):
         FloatingBase(mass=-1.0, inertia=np.ones(3), half_size=np.ones(3))
     with pytest.raises(ConfigError):

@@ -55,7 +55,7 @@ def test_a_target_out_of_reach_is_refused_with_arm_and_distance() -> None:
         check_reachable(task, rig)
     msg = str(info.value)
     d = np.linalg.norm(np.array([1.60, 0.08, 0.38]) - shoulders(rig)[0])
-    assert "arm 0 cannot reach targets[2] (dock, t = 3.5 s)" in msg
+    assert "arm 0 cannot reach targets[2] (dock, t = 4.4 s)" in msg
     assert f"{d:.3f} m from its shoulder" in msg and f"{PANDA_REACH:.3f} m" in msg
     with pytest.raises(TaskFileError, match="targets"):  # before anything is built or run
         build_skill(LearnConfig(backend="kinematic"), task=task)
@@ -65,7 +65,7 @@ def test_a_grasp_point_out_of_reach_at_its_time_is_refused() -> None:
     data = _builtin("assembly")
     data["objects"][1]["pos"] = [0.45, -1.40, 0.12]  # the protrusion, far to the side
     data["targets"] = data["targets"][2:]  # keep only docking targets (within reach)
-    with pytest.raises(TaskFileError, match=r"arm 1 cannot reach grasps\[1\] \(on 'protrusion' at t = 1.5 s\)"):
+    with pytest.raises(TaskFileError, match=r"arm 1 cannot reach grasps\[1\] \(on 'protrusion' at t = 2 s\)"):
         check_task_reach(parse_task(data, "mine.toml"), parse_task(data, "mine.toml").rig.build())
 
 

@@ -146,7 +146,7 @@ def test_missing_file(tmp_path: Path) -> None:
 
 def test_carry_must_start_before_the_last_key() -> None:
     data = _builtin("grasp")
-    assert parse_task(data).demonstrator.config.carry_from == 1.6
+    assert parse_task(data).demonstrator.config.carry_from == 2.0
     data["demonstrator"]["carry_from"] = 3.9
     with pytest.raises(TaskFileError, match=r"demonstrator.carry_from = 3.9 s: must be at or before a key time"):
         parse_task(data)
@@ -202,7 +202,7 @@ def test_integers_beyond_int64_and_huge_vectors_name_the_key(path: str, value: o
 def test_two_grasps_by_one_arm_at_the_same_instant_are_refused() -> None:
     data = _builtin("assembly")
     data["grasps"].append(dict(data["grasps"][0]))
-    with pytest.raises(TaskFileError, match=r"grasps\[2\]: arm 0 already grasps '\w+' at t = 1.5 s "
+    with pytest.raises(TaskFileError, match=r"grasps\[2\]: arm 0 already grasps '\w+' at t = 2 s "
                        r"\(grasps\[0\]\); an arm grasps one object at a time"):
         parse_task(data, "assembly.toml")
 

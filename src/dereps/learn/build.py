@@ -77,9 +77,16 @@ def build_skill(
     root = np.random.default_rng(config.seed)
     demo_rng = np.random.default_rng(root.integers(2**63))
     source = f"{config.demos}: " if demos is None and config.demos else ""
-    if demos is None:
-        demos = load_demonstrations(config.demos) if config.demos else synthesize_demos(
-            task, demo_rng, config.n_demos)
+    if demos is None and not config.demos:
+        demos = synthesize_demos(task, demo_rng, config.n_demos)  # in the world frame
+    else:
+        if demos is None:
+            demos = load_demonstrations(config.demos)
+        if task.timing.frame == "base":  # each arm in its own base frame (Franka's O_T_EE)
+            from dereps.demos.frames import to_world
+
+            if demos and demos[0].n_arms == rig.n_arms:
+                demos = to_world(demos, rig)
     from dereps.demos.timing import apply_timing
 
     demos = apply_timing(tuple(demos), task.timing.timing, task.timing.idle_speed,

@@ -144,9 +144,11 @@ def _learn(
     # Validate everything (task, backend, demonstrations) before writing anything.
     skill, demo_promp, demos_used, prior = build_skill(config, demos)
     task = skill.task
-    from dereps.feasibility import speed_warnings
+    from dereps.demos.frames import key_warnings
+    from dereps.feasibility import limit_warnings
 
-    notes = tuple(speed_warnings(skill, demo_promp))
+    notes = tuple(key_warnings(task, demos_used, task.timing.max_key_distance)
+                  + limit_warnings(skill, demo_promp))
     for note in notes:
         warnings.warn(note, DerepsWarning, stacklevel=3)
     digest = demos_digest(demos_used)
@@ -300,13 +302,17 @@ def _learn(
             bar.stop()
 
     assert last_eval is not None
+    final = skill.rollout(search.mean[None])
+    rig = skill.backend.rig
+    usage = final.limit_usage
+    limits_used = () if usage is None else tuple(usage.worst(0, rig.arm_names, rig.limits))
     result = LearnResult(
         task=task.name, backend=config.backend, method=config.method, seed=config.seed,
         updates=search.updates, rollouts=n_rollouts, success=bool(last_eval.success[0]),
         updates_to_threshold=first_success, metrics=last_eval.sample(0),
         reward=float(last_eval.rewards[0]), wall_s=wall_before + _time.perf_counter() - t_start,
         max_kl=max_kl, shape=shape_metrics(demo_promp, skill, search.mean),
-        warnings=notes, out_dir=str(out) if out is not None else None, history_header=tuple(header),
+        warnings=notes, joint_limits=limits_used, out_dir=str(out) if out is not None else None, history_header=tuple(header),
         history=tuple(tuple(r) for r in rows), trajectory=skill.command(search.mean[None]).pos[0],
         initial_trajectory=skill.command(prior.mean[None]).pos[0],
     )

@@ -37,7 +37,12 @@ class LearnResult:
     max_kl : float
         Largest realised sample KL of any update (0 for optimisers without one).
     warnings : tuple of str
-        What the run warned about (joints too fast for the robot, ...).
+        What the run warned about (a start beyond the joint limits, ...).
+    joint_limits : tuple of dict
+        The final mean's largest use of each joint limit (position,
+        velocity, acceleration, jerk; :meth:`~dereps.robots.joint_limits.LimitUsage.worst`):
+        arm, joint (1..7), time (s), value, limit, unit and ``usage``
+        (value / limit; above 1 is beyond it).
     shape : dict
         Shape preservation of the final mean (:func:`shape_metrics`).
     out_dir : str or None
@@ -63,6 +68,7 @@ class LearnResult:
     max_kl: float
     shape: dict[str, float] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
+    joint_limits: tuple[dict[str, Any], ...] = ()
     out_dir: str | None = field(default=None, compare=False)
     history_header: tuple[str, ...] = field(default=(), compare=False, repr=False)
     history: tuple[tuple[float, ...], ...] = field(default=(), compare=False, repr=False)

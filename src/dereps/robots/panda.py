@@ -462,6 +462,8 @@ def _fast_ik() -> _IKLoop | None:
         tol_pos: float,
         tol_rot: float,
         extrapolate: bool,
+        q_min: NDArray[np.float64],
+        q_max: NDArray[np.float64],
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """As :func:`_ik_numpy` (same arguments and results), compiled."""
         n, G = pos.shape[:2]
@@ -470,7 +472,8 @@ def _fast_ik() -> _IKLoop | None:
         rot_err = np.empty((n, G))
         _panda_numba.ik_rows(
             pos, quat, np.ascontiguousarray(q0), q_rest,
-            np.array(Q_MIN), np.array(Q_MAX), np.array(DH_A), np.array(DH_D), _CA, _SA,
+            np.ascontiguousarray(q_min), np.ascontiguousarray(q_max), np.array(DH_A),
+            np.array(DH_D), _CA, _SA,
             float(_C_HAND), float(_S_HAND), float(_D_TCP),
             float(lam02), int(iters_first), int(iters_per_step), int(iters_extra),
             float(k_null), float(max_task), float(max_joint),
@@ -537,6 +540,8 @@ def ik_trajectory(
     max_joint_step: float = 0.5,
     tol_pos: float = 1e-3,
     tol_rot: float = 1e-2,
+    q_min: ArrayLike = Q_MIN,
+    q_max: ArrayLike = Q_MAX,
 ) -> IKResult:
     """Damped-least-squares IK of TCP pose trajectories, batched and warm-started.
 
@@ -624,6 +629,9 @@ def ik_trajectory(
         Position tolerance for ``ok``, metres.
     tol_rot : float
         Orientation tolerance for ``ok``, rad.
+    q_min, q_max : array_like, shape (7,)
+        The joint range the solutions stay in, rad (default the Panda's;
+        :mod:`dereps.robots.joint_limits` has the FR3's).
 
     Returns
     -------
@@ -671,8 +679,11 @@ def ik_trajectory(
             f"q_init {np.shape(q_init)} and q_rest {np.shape(q_rest)} must broadcast to "
             f"{lead + (N_JOINTS,)}"
         ) from None
-    if np.any(q0 < Q_MIN - 1e-9) or np.any(q0 > Q_MAX + 1e-9):
-        raise InvalidInputError("q_init is outside the joint limits [Q_MIN, Q_MAX]")
+    lo, hi = _check_q(q_min, "q_min"), _check_q(q_max, "q_max")
+    if lo.shape != (N_JOINTS,) or hi.shape != (N_JOINTS,) or np.any(hi <= lo):
+        raise InvalidInputError("q_min and q_max must be (7,) with q_min < q_max")
+    if np.any(q0 < lo - 1e-9) or np.any(q0 > hi + 1e-9):
+        raise InvalidInputError("q_init is outside the joint limits [q_min, q_max]")
     lam02 = _positive("damping", damping) ** 2
     iters_first = _positive("iters_first", iters_first, integer=True)
     iters_per_step = _positive("iters_per_step", iters_per_step, integer=True)
@@ -688,11 +699,12 @@ def ik_trajectory(
         lam02=lam02, iters_first=iters_first, iters_per_step=iters_per_step,
         iters_extra=iters_extra, k_null=k_null, max_task=max_task, max_joint=max_joint,
         tol_pos=tol_pos, tol_rot=tol_rot, extrapolate=bool(extrapolate),
+        q_min=np.array(lo), q_max=np.array(hi),
     )
     args = (
         np.ascontiguousarray(pos_a.reshape(n, G, 3)),
         np.ascontiguousarray(quat_a.reshape(n, G, 4)),
-        np.clip(q0.reshape(n, N_JOINTS), Q_MIN, Q_MAX),
+        np.clip(q0.reshape(n, N_JOINTS), lo, hi),
         np.ascontiguousarray(qr.reshape(n, N_JOINTS)),
     )
     fast = _fast_ik()
@@ -722,6 +734,8 @@ def _ik_numpy(
     tol_pos: float,
     tol_rot: float,
     extrapolate: bool,
+    q_min: NDArray[np.float64] = Q_MIN,
+    q_max: NDArray[np.float64] = Q_MAX,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """The loop of :func:`ik_trajectory` in numpy, vectorised over rows (the reference).
 
@@ -739,7 +753,8 @@ def _ik_numpy(
     tol_pos, tol_rot, extrapolate
         The validated options of :func:`ik_trajectory` (``lam02`` is the
         squared constant damping, ``k_null`` the null-space gain, ``max_task``
-        and ``max_joint`` the trust region).
+        and ``max_joint`` the trust region), and the joint range ``q_min``,
+        ``q_max`` (7,) rad.
 
     Returns
     -------
@@ -755,8 +770,8 @@ def _ik_numpy(
     R_t = quat_to_matrix(q_t)  # (G, n, 3, 3), once for the whole trajectory
     q = q0
     # limits broadcast to (n, 7) once: same-shape ufuncs are ~3x faster for small n
-    qmin = np.ascontiguousarray(np.broadcast_to(Q_MIN, q.shape))
-    qmax = np.ascontiguousarray(np.broadcast_to(Q_MAX, q.shape))
+    qmin = np.ascontiguousarray(np.broadcast_to(q_min, q.shape))
+    qmax = np.ascontiguousarray(np.broadcast_to(q_max, q.shape))
     q_rest_flat = q_rest
     out = np.empty((G, n, N_JOINTS))
     e = np.empty((n, 2, 3))  # task error: [position m; rotation vector rad]

@@ -37,7 +37,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from dereps.errors import ConfigError, InvalidInputError
 from dereps.robots import panda
-from dereps.robots.panda import N_JOINTS, Q_HOME, Q_MAX, Q_MIN, IKResult
+from dereps.robots.joint_limits import PANDA, JointLimits
+from dereps.robots.panda import N_JOINTS, Q_HOME, IKResult
 from dereps.rotations import (
     matrix_to_quat,
     quat_conjugate,
@@ -86,13 +87,13 @@ class ArmMount:
     quat : ndarray, shape (4,)
         Arm base orientation in the base-body frame (w, x, y, z), normalised.
     q_init : ndarray, shape (7,)
-        Initial joint posture, rad, within the joint limits (default ``Q_HOME``).
+        Initial joint posture, rad (default ``Q_HOME``); the rig checks it
+        against its joint limits.
 
     Raises
     ------
     ConfigError
-        Empty name, wrong shapes, non-finite values, zero quaternion,
-        ``q_init`` outside ``[Q_MIN, Q_MAX]``.
+        Empty name, wrong shapes, non-finite values, zero quaternion.
     """
 
     name: str
@@ -106,8 +107,6 @@ class ArmMount:
         object.__setattr__(self, "pos", _vec(self.pos, (3,), f"{self.name}.pos", ConfigError))
         object.__setattr__(self, "quat", _unit_quat(self.quat, f"{self.name}.quat", ConfigError))
         q = _vec(self.q_init, (N_JOINTS,), f"{self.name}.q_init", ConfigError)
-        if np.any(q < Q_MIN) or np.any(q > Q_MAX):
-            raise ConfigError(f"{self.name}.q_init {q} is outside the joint limits")
         object.__setattr__(self, "q_init", q)
 
 
@@ -171,11 +170,16 @@ class Rig:
         The rig works in orbit (no gravity): physics backends default to zero
         gravity even for a fixed base.  :meth:`space` sets it; a
         free-floating base implies it.
+    limits : JointLimits
+        The arms' joint limits (:data:`~dereps.robots.joint_limits.PANDA`
+        or :data:`~dereps.robots.joint_limits.FR3`, same kinematics): the IK
+        stays in their range, the backends enforce their rates.
 
     Raises
     ------
     ConfigError
-        No arms, duplicate arm names, bad base pose.
+        No arms, duplicate arm names, bad base pose, an initial posture
+        outside the joint limits.
     """
 
     arms: tuple[ArmMount, ...]
@@ -183,6 +187,7 @@ class Rig:
     base_quat: NDArray[np.float64] = field(default_factory=lambda: np.array([1.0, 0, 0, 0]))
     floating: FloatingBase | None = None
     in_space: bool = False
+    limits: JointLimits = PANDA
 
     def __post_init__(self) -> None:
         arms = tuple(self.arms)
@@ -200,6 +205,14 @@ class Rig:
             )
         if not isinstance(self.in_space, bool | np.bool_):
             raise ConfigError(f"in_space must be true or false, got {self.in_space!r}")
+        if not isinstance(self.limits, JointLimits):
+            raise ConfigError(f"limits must be a JointLimits, got {type(self.limits).__name__}")
+        for a in arms:
+            if not self.limits.contains(a.q_init, tol=0.0):
+                raise ConfigError(
+                    f"{a.name}.q_init {np.round(a.q_init, 4).tolist()} is outside the "
+                    f"{self.limits.name} joint limits [{np.round(self.limits.q_min, 4).tolist()}, "
+                    f"{np.round(self.limits.q_max, 4).tolist()}]")
         object.__setattr__(self, "in_space", bool(self.in_space) or self.floating is not None)
         object.__setattr__(self, "arms", arms)
         object.__setattr__(self, "base_pos", _vec(self.base_pos, (3,), "base_pos", ConfigError))
@@ -344,6 +357,8 @@ class Rig:
         q_loc = np.moveaxis(q_loc, -2, -3)
         q0 = self._q_init if q_init is None else self._check_per_arm(q_init, N_JOINTS, "q_init", 2)  # type: ignore[attr-defined]
         kw.setdefault("q_rest", self._q_init)  # type: ignore[attr-defined]
+        kw.setdefault("q_min", self.limits.q_min)
+        kw.setdefault("q_max", self.limits.q_max)
         res = panda.ik_trajectory(p_loc, q_loc, q0, **kw)
         return IKResult(
             q=np.ascontiguousarray(np.moveaxis(res.q, -3, -2)),
@@ -362,6 +377,7 @@ class Rig:
         base_pos: ArrayLike = (0.0, 0.0, 0.0),
         base_quat: ArrayLike = (1.0, 0.0, 0.0, 0.0),
         q_init: ArrayLike | None = None,
+        limits: JointLimits = PANDA,
     ) -> Rig:
         """Two Pandas side by side on a fixed world (the paper's bench).
 
@@ -377,6 +393,8 @@ class Rig:
         q_init : array_like, shape (7,) or (2, 7), optional
             Initial postures, rad (default ``Q_HOME``; TCPs at
             ``(0.307, +-separation/2, 0.487)`` m pointing down).
+        limits : JointLimits
+            The arms' joint limits (default the Panda's).
 
         Returns
         -------
@@ -403,6 +421,7 @@ class Rig:
             base_pos=np.asarray(base_pos, float),
             base_quat=np.asarray(base_quat, float),
             floating=None,
+            limits=limits,
         )
 
     @classmethod
@@ -418,6 +437,7 @@ class Rig:
         base_pos: ArrayLike = (0.0, 0.0, 0.0),
         base_quat: ArrayLike = (1.0, 0.0, 0.0, 0.0),
         q_init: ArrayLike | None = None,
+        limits: JointLimits = PANDA,
     ) -> Rig:
         """``n_arms`` Pandas on the front face of a box-shaped spacecraft.
 
@@ -454,6 +474,8 @@ class Rig:
             Initial body pose in the world (body frame at the box centre).
         q_init : array_like, shape (7,) or (n_arms, 7), optional
             Initial postures, rad (default ``Q_HOME``).
+        limits : JointLimits
+            The arms' joint limits (default the Panda's).
 
         Returns
         -------
@@ -505,6 +527,7 @@ class Rig:
             base_quat=np.asarray(base_quat, float),
             floating=body if floating else None,
             in_space=True,
+            limits=limits,
         )
 
 

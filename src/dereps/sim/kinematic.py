@@ -28,7 +28,13 @@ Pipeline of :meth:`KinematicBackend.execute`
    deceleration ``a`` in steps of ``h``.  Without saturation the lag is
    exact (the exponential discretisation of ``dq/dt = (r - q) / tau``).  The
    recorded ``joint_vel`` is ``qd``, and ``|qd| <= QD_MAX``,
-   ``|diff(qd)| <= QDD_MAX h`` hold at every substep.
+   ``|diff(qd)| <= QDD_MAX h`` hold at every substep.  The limits are the
+   rig's (``rig.limits``: the Panda's or the FR3's), so a command beyond
+   them is executed the way ``franka::limitRate`` executes it: saturated.
+   How much of every limit the command itself uses (the cubic spline through
+   the IK targets, :func:`~dereps.robots.joint_limits.command_usage`) is
+   recorded in ``Rollout.limit_usage``; tasks score it (a command beyond a
+   limit is never a success).
 3. Achieved TCP poses: FK of the achieved joints (quaternions flipped into the
    commanded hemisphere).
 4. Objects start at rest at their scene poses.  At a grasp's time (the first
@@ -73,7 +79,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from dereps.compiled import numba_enabled
 from dereps.errors import ConfigError, InvalidInputError, UnknownNameError
-from dereps.robots.panda import N_JOINTS, Q_MAX, Q_MIN, QD_MAX, QDD_MAX
+from dereps.robots.joint_limits import PANDA, JointLimits, command_usage
+from dereps.robots.panda import N_JOINTS
 from dereps.robots.rig import Rig
 from dereps.rotations import (
     matrix_to_quat,
@@ -214,7 +221,8 @@ class KinematicBackend:
             raise InvalidInputError(
                 f"joint_target must be finite with shape (..., {t.size}, 7), got {r.shape}"
             )
-        r = np.clip(np.moveaxis(r, -2, 0), Q_MIN, Q_MAX)  # (G, ..., 7): contiguous steps
+        lim = self.rig.limits
+        r = np.clip(np.moveaxis(r, -2, 0), lim.q_min, lim.q_max)  # (G, ..., 7): contiguous steps
         grid = _fast_track_grid()
         if grid is not None:
             return self._track_compiled(grid, t, r)
@@ -224,7 +232,7 @@ class KinematicBackend:
         qd_out = np.empty_like(r)
         q_out[0] = q
         qd_out[0] = qd
-        limits = joint_limit_arrays(q.shape)
+        limits = joint_limit_arrays(q.shape, lim)
         for g in range(1, t.size):
             track_interval(q, qd, r[g - 1], r[g], t[g] - t[g - 1], self.tau, self.substeps,
                            limits=limits)
@@ -253,7 +261,8 @@ class KinematicBackend:
             h[g - 1] = hg
             k_lag[g - 1] = -np.expm1(-hg / self.tau) / hg
         limits = [
-            np.ascontiguousarray(a).reshape(-1) for a in joint_limit_arrays(r.shape[1:])
+            np.ascontiguousarray(a).reshape(-1)
+            for a in joint_limit_arrays(r.shape[1:], self.rig.limits)
         ]
         grid(q_out, qd_out, rows, h, k_lag, self.substeps, *limits)
         return (
@@ -319,6 +328,8 @@ class KinematicBackend:
         joint_vel = np.ascontiguousarray(np.moveaxis(joint_vel, 2, 1))
         track_time = _time.perf_counter() - t0
 
+        usage = command_usage(t, q_target, self.rig.limits)
+
         # 3. achieved TCP poses
         ee_pos, ee_quat = self.rig.fk(joint_pos)
         ee_quat = quat_align(ee_quat, cmd_quat)
@@ -356,6 +367,7 @@ class KinematicBackend:
             failure=failure,
             ik_error=ik_error,
             info=info,
+            limit_usage=usage,
         )
 
     # ------------------------------------------------------------------ objects
@@ -497,20 +509,29 @@ def fit_rigid_grasp(
 # --------------------------------------------------------------------------- tracking model
 
 
-def joint_limit_arrays(shape: tuple[int, ...]) -> tuple[NDArray[np.float64], ...]:
+def joint_limit_arrays(
+    shape: tuple[int, ...], limits: JointLimits = PANDA
+) -> tuple[NDArray[np.float64], ...]:
     """The limits of :func:`track_interval` broadcast to a joint-state shape ``(..., 7)``.
+
+    Parameters
+    ----------
+    shape : tuple of int
+        The joint-state shape, ending in 7.
+    limits : JointLimits
+        The arm's limits (default the Panda's; a rig's are ``rig.limits``).
 
     Returns
     -------
     vmax, vmin, amax, qmax, qmin : ndarray, shape ``shape``
-        ``QD_MAX``, ``-QD_MAX`` (rad/s), ``QDD_MAX`` (rad/s^2), ``Q_MAX``,
-        ``Q_MIN`` (rad) as contiguous arrays (same-shape ufuncs are ~3x faster
+        ``qd_max``, ``-qd_max`` (rad/s), ``qdd_max`` (rad/s^2), ``q_max``,
+        ``q_min`` (rad) as contiguous arrays (same-shape ufuncs are ~3x faster
         than broadcasting ones for small batches).
     """
-    vmax = np.ascontiguousarray(np.broadcast_to(QD_MAX, shape))
-    amax = np.ascontiguousarray(np.broadcast_to(QDD_MAX, shape))
-    qmax = np.ascontiguousarray(np.broadcast_to(Q_MAX, shape))
-    qmin = np.ascontiguousarray(np.broadcast_to(Q_MIN, shape))
+    vmax = np.ascontiguousarray(np.broadcast_to(limits.qd_max, shape))
+    amax = np.ascontiguousarray(np.broadcast_to(limits.qdd_max, shape))
+    qmax = np.ascontiguousarray(np.broadcast_to(limits.q_max, shape))
+    qmin = np.ascontiguousarray(np.broadcast_to(limits.q_min, shape))
     return vmax, -vmax, amax, qmax, qmin
 
 

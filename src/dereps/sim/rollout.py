@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from dereps.robots.joint_limits import LimitUsage
+
 __all__ = ["Rollout", "PoseCommand"]
 
 
@@ -90,6 +92,12 @@ class Rollout:
     info : dict
         Backend-specific extras (e.g. physics steps, wall time); never needed
         by a task.
+    limit_usage : LimitUsage, optional
+        How much of the rig's joint limits each sample's joint command uses
+        (:func:`~dereps.robots.joint_limits.command_usage`: per arm and kind,
+        the largest ``|value| / limit``, with its joint, time and value);
+        above 1 is beyond the limit.  None where the backend does not
+        command joints; a task then reports its limit metrics as 0.
     """
 
     backend: str
@@ -107,6 +115,7 @@ class Rollout:
     failure: tuple[str, ...]
     ik_error: NDArray[np.float64]
     info: dict = field(default_factory=dict, compare=False)
+    limit_usage: LimitUsage | None = field(default=None, compare=False)
 
     @property
     def n_samples(self) -> int:

@@ -96,7 +96,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from dereps.errors import ConfigError, InvalidInputError
 from dereps.robots import panda
-from dereps.robots.panda import N_JOINTS, Q_MAX, Q_MIN, QD_MAX
+from dereps.robots.joint_limits import PANDA, JointLimits, command_usage
+from dereps.robots.panda import N_JOINTS
 from dereps.robots.rig import Rig
 from dereps.rotations import (
     quat_align,
@@ -279,10 +280,12 @@ class ObservationLayout:
             i += n
         return out
 
-    def bounds(self, pos_limit: float = 10.0) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def bounds(
+        self, pos_limit: float = 10.0, limits: JointLimits = PANDA
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Lower and upper bounds of every entry.
 
-        Joint and velocity limits, [0, 1] for the phase and the flags, [-1, 1]
+        Joint and velocity limits (of ``limits``, default the Panda's), [0, 1] for the phase and the flags, [-1, 1]
         for quaternion components and ``+-pos_limit`` (m, default 10 m, far
         beyond the arms' reach) for positions.
         """
@@ -290,10 +293,10 @@ class ObservationLayout:
         hi = np.full(self.size, float(pos_limit))
         s = self.slices()
         A = self.n_arms
-        lo[s["joint_pos"]] = np.tile(Q_MIN, A)
-        hi[s["joint_pos"]] = np.tile(Q_MAX, A)
-        lo[s["joint_vel"]] = -np.tile(QD_MAX, A)
-        hi[s["joint_vel"]] = np.tile(QD_MAX, A)
+        lo[s["joint_pos"]] = np.tile(limits.q_min, A)
+        hi[s["joint_pos"]] = np.tile(limits.q_max, A)
+        lo[s["joint_vel"]] = -np.tile(limits.qd_max, A)
+        hi[s["joint_vel"]] = np.tile(limits.qd_max, A)
         lo[s["phase"]], hi[s["phase"]] = 0.0, 1.0
         for k in ("cmd_quat", "obj_quat"):
             lo[s[k]], hi[s[k]] = -1.0, 1.0
@@ -489,7 +492,7 @@ class TaskStepper:
             raise InvalidInputError("initial quaternion of zero norm")
         Q = quat_normalize(Q)
         self.n = n
-        self._limits = joint_limit_arrays((n, A, N_JOINTS))
+        self._limits = joint_limit_arrays((n, A, N_JOINTS), self.rig.limits)
         self._t_ik = 0.0
         self._t_track = 0.0
         self._wall0 = _time.perf_counter()
@@ -523,7 +526,7 @@ class TaskStepper:
         t0 = _time.perf_counter()
         ik = self.rig.ik_trajectory(P[:, None], Q[:, None], **self.backend.ik_options)
         self._t_ik += _time.perf_counter() - t0
-        r0 = np.clip(ik.q[:, 0], Q_MIN, Q_MAX)
+        r0 = np.clip(ik.q[:, 0], self.rig.limits.q_min, self.rig.limits.q_max)
         self._cmd_pos[:, 0] = P
         self._cmd_quat[:, 0] = Q
         self._r[:, 0] = ik.q[:, 0]
@@ -591,8 +594,9 @@ class TaskStepper:
         t0 = _time.perf_counter()
         q = self._q[:, g - 1].copy()
         qd = self._qd[:, g - 1].copy()
-        track_interval(q, qd, np.clip(self._r[:, g - 1], Q_MIN, Q_MAX),
-                       np.clip(self._r[:, g], Q_MIN, Q_MAX), self.time[g] - self.time[g - 1],
+        lim = self.rig.limits
+        track_interval(q, qd, np.clip(self._r[:, g - 1], lim.q_min, lim.q_max),
+                       np.clip(self._r[:, g], lim.q_min, lim.q_max), self.time[g] - self.time[g - 1],
                        self.backend.tau, self.backend.substeps, limits=self._limits)
         self._t_track += _time.perf_counter() - t0
         self._q[:, g] = q
@@ -640,7 +644,8 @@ class TaskStepper:
         guess = self._r[:, g - 1]
         if self._extrapolate and g >= 2:
             guess = 2.0 * self._r[:, g - 1] - self._r[:, g - 2]
-        guess = np.minimum(np.maximum(guess, Q_MIN), Q_MAX).reshape(n * A, N_JOINTS)
+        lim = self.rig.limits
+        guess = np.minimum(np.maximum(guess, lim.q_min), lim.q_max).reshape(n * A, N_JOINTS)
         p_loc, q_loc = self.rig.to_arm_frames(P, Q)
         p_loc = p_loc.reshape(n * A, 1, 3)
         q_loc = q_loc.reshape(n * A, 1, 4)
@@ -819,4 +824,5 @@ class TaskStepper:
             failure=tuple(self._failure),
             ik_error=self._ik_pos_err.max(axis=1),
             info=info,
+            limit_usage=command_usage(self.time, self._r, self.rig.limits),
         )

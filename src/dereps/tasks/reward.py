@@ -73,10 +73,19 @@ base(0))^2``, the squared largest attitude change of the base body over the
 rollout in rad (a reaction-aware skill).  It is zero for a fixed base (and on
 the kinematic backend, which keeps the base fixed).
 
+Joint limits, every task: the metrics ``joint_position_usage``,
+``joint_speed_usage``, ``joint_accel_usage`` and ``joint_jerk_usage`` are
+the largest fraction of the rig's joint limits the joint command uses
+(:attr:`~dereps.sim.rollout.Rollout.limit_usage`; 1 is at the limit).
+Every task thresholds them (at most 1; the built-in tasks keep a 10 %
+margin), so a skill the real controller would refuse is never a success,
+and both rewards add ``limit_weight * sum (usage - threshold)_+^2`` over
+arms and kinds to their cost (``[reward] limit_weight``).
+
 Samples the backend marks as failed get the lowest reward of the batch.
 
-Metric names end in ``_m`` or ``_rad``; success means every metric named in
-the task's ``thresholds`` is at most its threshold.
+Metric names end in ``_m``, ``_rad`` or ``_usage``; success means every
+metric named in the task's ``thresholds`` is at most its threshold.
 """
 
 from __future__ import annotations
@@ -88,6 +97,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dereps.errors import TaskFileError
+from dereps.robots.joint_limits import KINDS, USAGE_METRICS
 from dereps.rotations import (
     quat_align,
     quat_angle,
@@ -156,6 +166,7 @@ def metric_names(task: TaskSpec) -> tuple[str, ...]:
     if task.kind == "grasp":
         names += ["attitude_max_rad", "attitude_mean_rad", "goal_error_m", "grip_slip_m"]
     names += ["base_attitude_change_rad", "base_drift_m"]
+    names += list(USAGE_METRICS.values())
     return tuple(dict.fromkeys(names))
 
 
@@ -347,6 +358,27 @@ def _slip_vectors(task: TaskSpec, rollout: Rollout) -> list[NDArray[np.float64]]
     return out
 
 
+def _limit_terms(
+    task: TaskSpec, rollout: Rollout, metrics: dict[str, NDArray[np.float64]]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The joint-limit metrics (into ``metrics``), their cost (K,) and residuals (K, 4 A).
+
+    Each kind's usage (:attr:`Rollout.limit_usage`, per arm) above its
+    threshold costs ``limit_weight * excess^2``: the search is pushed back
+    inside the limits (with the thresholds' margin) before a command the
+    real controller would refuse can pay.
+    """
+    K, A = rollout.n_samples, rollout.n_arms
+    usage = (np.zeros((K, A, len(KINDS))) if rollout.limit_usage is None
+             else np.asarray(rollout.limit_usage.usage, dtype=float))
+    bound = np.array([task.thresholds.get(USAGE_METRICS[k], 1.0) for k in KINDS])
+    for c, kind in enumerate(KINDS):
+        metrics[USAGE_METRICS[kind]] = usage[:, :, c].max(axis=1)
+    excess = np.maximum(usage - bound, 0.0)  # (K, A, 4)
+    cost = task.limit_weight * np.sum(excess**2, axis=(1, 2))
+    return cost, np.sqrt(task.limit_weight) * excess.reshape(K, -1)
+
+
 def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
     """Rewards, metrics and success of every sample of ``rollout`` under ``task``."""
     time = rollout.time
@@ -377,6 +409,7 @@ def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
     metrics["base_drift_m"] = np.linalg.norm(rollout.base_pos - rollout.base_pos[:, :1], axis=-1).max(axis=1)
     penalty = task.base_penalty * metrics["base_attitude_change_rad"] ** 2  # reaction-aware term
     penalty_res = np.sqrt(task.base_penalty) * metrics["base_attitude_change_rad"][:, None]
+    limit_cost, limit_res = _limit_terms(task, rollout, metrics)
 
     if task.kind == "assembly":
         cost = task.reward_rate * sq  # Eq. (34)
@@ -415,8 +448,8 @@ def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
                                      + task.part_angle_weight * ang_err**2, axis=1)
                 res += [np.sqrt(task.reward_rate) * vec, np.sqrt(task.part_pos_weight) * err.reshape(K, -1),
                         np.sqrt(task.part_angle_weight) * _part_rotvecs(task, rollout)]
-        rewards = -cost - penalty
-        res.append(penalty_res)
+        rewards = -cost - penalty - limit_cost
+        res += [penalty_res, limit_res]
     else:
         att = task.attitude
         assert att is not None  # guaranteed by parse_task
@@ -442,7 +475,7 @@ def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
         slips = _slip_vectors(task, rollout)
         metrics["grip_slip_m"] = _largest_slip(slips, K)
         if task.reward_form == "eq33":
-            expo = att.rate * theta_sq + task.reward_rate * sq  # Eq. (33)
+            expo = att.rate * theta_sq + task.reward_rate * sq + limit_cost  # Eq. (33)
         else:
             # The board itself: with real contacts it rolls in the grippers when they
             # are at different heights, which the end-effector attitudes do not show.
@@ -450,14 +483,15 @@ def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
             # The grips: a TCP that moves on the board over the transport (slips, or
             # strains the board against the other gripper) is scored like a position error.
             slip_sq = sum((np.mean(np.sum(d**2, axis=-1), axis=1) for d in slips), np.zeros(K))
-            expo = att.rate * theta_sq + task.reward_rate * (sq + metrics["goal_error_m"] ** 2 + slip_sq)
+            expo = (att.rate * theta_sq + limit_cost
+                    + task.reward_rate * (sq + metrics["goal_error_m"] ** 2 + slip_sq))
             board = quat_log(quat_multiply(q_d_inv, obj_q[:, mask]))  # (K, G_t, 3)
             worst = board[np.arange(K), np.argmax(dev, axis=1)]       # (K, 3) at the largest tilt
             res += [np.sqrt(att.rate / n_t) * board.reshape(K, -1), np.sqrt(att.rate) * worst,
                     np.sqrt(task.reward_rate) * (goal - att.goal)]
             res += [np.sqrt(task.reward_rate / n_t) * d.reshape(K, -1) for d in slips]
         rewards = np.exp(-expo) - penalty  # Eq. (33)
-        res.append(penalty_res)
+        res += [penalty_res, limit_res]
 
     failed = np.asarray(rollout.failed, dtype=bool)
     if failed.any() and (~failed).any():

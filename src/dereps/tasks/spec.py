@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 from dereps.demos.demonstrator import DemonstratorConfig, DemonstratorSpec, KeyPose
 from dereps.errors import ConfigError, InvalidInputError, TaskFileError, UnknownNameError
 from dereps.limits import check_demonstrator
+from dereps.robots.joint_limits import USAGE_METRICS
 
 __all__ = [
     "TaskSpec",
@@ -232,6 +233,15 @@ class RigSpec:
         the body's predicted reaction to the arms
         (:mod:`dereps.sim.mujoco.reaction`); 0: none.  The kinematic backend
         (base fixed) has no reaction to lead.
+    limits : str
+        The arms' joint limits, a name of
+        :data:`~dereps.robots.joint_limits.ROBOT_LIMITS` (``"panda"``,
+        ``"fr3"``; ``[rig] limits``).
+    q_init : ndarray, shape (7,), or None
+        Start posture of every arm, rad (``[rig] q_init``); None: the layout's.
+    arms : tuple of ArmOverride
+        Per-arm base poses and start postures (``[[rig.arms]]``, one table
+        per arm, in arm order); empty: the layout's.
     """
 
     layout: str = "dual_panda"
@@ -244,18 +254,63 @@ class RigSpec:
     half_size: NDArray[np.float64] | None = None
     base_quat: NDArray[np.float64] | None = None
     reaction_lead: int = 0
+    limits: str = "panda"
+    q_init: NDArray[np.float64] | None = None
+    arms: tuple[ArmOverride, ...] = ()
 
     def build(self) -> Any:
-        """The :class:`dereps.robots.Rig` this spec describes."""
+        """The :class:`dereps.robots.Rig` this spec describes.
+
+        Raises
+        ------
+        ConfigError
+            A start posture outside the joint limits, a zero quaternion.
+        """
+        import dataclasses
+
         from dereps.robots import Rig
+        from dereps.robots.joint_limits import joint_limits
 
         if self.layout == "dual_panda":
-            return Rig.dual_panda(separation=self.separation)
-        return Rig.space(
-            self.n_arms, radius=self.radius, floating=self.floating, mass=self.mass,
-            half_size=self.half_size, inertia=self.inertia,
-            base_quat=(1.0, 0.0, 0.0, 0.0) if self.base_quat is None else self.base_quat,
+            rig = Rig.dual_panda(separation=self.separation, q_init=self.q_init,
+                                 limits=joint_limits(self.limits))
+        else:
+            rig = Rig.space(
+                self.n_arms, radius=self.radius, floating=self.floating, mass=self.mass,
+                half_size=self.half_size, inertia=self.inertia,
+                base_quat=(1.0, 0.0, 0.0, 0.0) if self.base_quat is None else self.base_quat,
+                q_init=self.q_init, limits=joint_limits(self.limits),
+            )
+        if not self.arms:
+            return rig
+        mounts = tuple(
+            dataclasses.replace(
+                m, **{k: v for k, v in (("pos", o.pos), ("quat", o.quat), ("q_init", o.q_init))
+                      if v is not None})
+            for m, o in zip(rig.arms, self.arms, strict=True)
         )
+        return dataclasses.replace(rig, arms=mounts)
+
+
+@dataclass(frozen=True)
+class ArmOverride:
+    """One ``[[rig.arms]]`` table: where an arm stands and how it starts.
+
+    Attributes
+    ----------
+    pos : ndarray, shape (3,), or None
+        The arm base's position in the rig's base frame, m (``dual_panda``:
+        the world frame, whose origin is midway between the default bases);
+        None: the layout's.
+    quat : ndarray, shape (4,), or None
+        The arm base's orientation in that frame (w, x, y, z); None: the layout's.
+    q_init : ndarray, shape (7,), or None
+        The arm's start posture, rad; None: the rig's.
+    """
+
+    pos: NDArray[np.float64] | None = None
+    quat: NDArray[np.float64] | None = None
+    q_init: NDArray[np.float64] | None = None
 
 
 @dataclass(frozen=True)
@@ -326,11 +381,23 @@ class DemoTimingSpec:
         Refuse demonstrations whose longest (after trimming) lasts more than
         this factor times the shortest: stretched onto one duration, their
         key instants could not line up.
+    frame : {"world", "base"}
+        The frame of the demonstrations' TCP poses: ``"world"`` (the task's
+        frame, in which the objects and targets are given) or ``"base"``
+        (each arm's pose in its own base frame, as Franka records ``O_T_EE``);
+        base-frame recordings are moved into the world by the rig's arm base
+        poses (:meth:`dereps.robots.Rig.arm_base_world`).
+    max_key_distance : float
+        Warn when the demonstrations' mean TCP at a grasp or target instant
+        is farther than this from the grasp point or target, m (demonstrations
+        of another task, or in the wrong frame).
     """
 
     timing: str = "stretch"
     idle_speed: float = 0.01
     max_duration_ratio: float = 2.0
+    frame: str = "world"
+    max_key_distance: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -394,6 +461,11 @@ class TaskSpec:
         parts fit, wall contact allowed, while it is at most the clearance.
     timing : DemoTimingSpec
         How demonstrations are put on the task's time axis (``[demonstrations]``).
+    limit_weight : float
+        Weight of the squared joint-limit usage beyond its thresholds in the
+        reward's cost (``[reward] limit_weight``, dimensionless, default 100:
+        10 % beyond a limit costs 1, what 1 cm off a target costs at
+        ``reward_rate = 1e4``).
     """
 
     name: str
@@ -416,6 +488,7 @@ class TaskSpec:
     timing: DemoTimingSpec = DemoTimingSpec()
     mating_axis: NDArray[np.float64] | None = None
     mating_length: float = 0.0
+    limit_weight: float = 100.0
 
     def __post_init__(self) -> None:
         if not self.reward_form:
@@ -532,6 +605,29 @@ def _parse_learn(r: _Reader, level: int = 0) -> dict[str, Any]:
 _SPACE_ONLY = ("floating", "mass", "radius", "inertia", "half_size", "base_quat", "reaction_lead")
 
 
+def _parse_arms(rr: _Reader, n_arms: int) -> dict[str, Any]:
+    """``[rig] limits``, ``q_init`` and ``[[rig.arms]]``, shared by both layouts."""
+    from dereps.robots.joint_limits import ROBOT_LIMITS
+
+    out: dict[str, Any] = {
+        "limits": rr.string("limits", default="panda", choices=tuple(ROBOT_LIMITS)),
+        "q_init": rr.vector("q_init", 7, default=None),
+    }
+    arms = []
+    if "arms" in rr.t:
+        tables = rr.tables("arms")
+        if len(tables) != n_arms:
+            raise TaskFileError(f"rig.arms has {len(tables)} tables; the rig has {n_arms} arms "
+                                "(one [[rig.arms]] per arm, in arm order)")
+        for a in tables:
+            arms.append(ArmOverride(pos=a.vector("pos", 3, default=None),
+                                    quat=a.vector("quat", 4, default=None, unit=True),
+                                    q_init=a.vector("q_init", 7, default=None)))
+            a.done()
+    out["arms"] = tuple(arms)
+    return out
+
+
 def _parse_rig(rr: _Reader) -> RigSpec:
     """``[rig]``: layout and its keys (space-only keys are refused for ``dual_panda``)."""
     layout = rr.string("layout", choices=RIG_LAYOUTS)
@@ -540,17 +636,19 @@ def _parse_rig(rr: _Reader) -> RigSpec:
             if k in rr.t and not (k == "floating" and rr.t[k] is False):
                 raise TaskFileError(
                     f"rig.{k} belongs to layout 'space'; layout 'dual_panda' is a fixed "
-                    "two-arm bench (keys: layout, n_arms, separation)"
+                    "two-arm bench (keys: layout, n_arms, separation, limits, q_init, arms)"
                 )
+        n_arms = rr.number("n_arms", default=2, lo=1, hi=8, integer=True)
+        if n_arms != 2:
+            raise TaskFileError(f"rig.n_arms = {n_arms}: layout 'dual_panda' has 2 arms")
         rig = RigSpec(
             layout=layout,
-            n_arms=rr.number("n_arms", default=2, lo=1, hi=8, integer=True),
+            n_arms=n_arms,
             separation=rr.number("separation", default=0.7, lo=0.0, lo_open=True, hi=5.0),
             floating=rr.boolean("floating", default=False),
+            **_parse_arms(rr, n_arms),
         )
         rr.done()
-        if rig.n_arms != 2:
-            raise TaskFileError(f"rig.n_arms = {rig.n_arms}: layout 'dual_panda' has 2 arms")
         return rig
     if "separation" in rr.t:
         raise TaskFileError("rig.separation belongs to layout 'dual_panda'; layout 'space' "
@@ -564,9 +662,11 @@ def _parse_rig(rr: _Reader) -> RigSpec:
             raise TaskFileError(f"rig.{k} = {v.tolist()}: every entry must be > 0")
         return v
 
+    n_arms = rr.number("n_arms", lo=2, hi=6, integer=True)
     rig = RigSpec(
         layout=layout,
-        n_arms=rr.number("n_arms", lo=2, hi=6, integer=True),
+        n_arms=n_arms,
+        **_parse_arms(rr, n_arms),
         floating=rr.boolean("floating", default=False),
         mass=rr.number("mass", default=300.0, lo=0.0, lo_open=True, hi=1e5),
         radius=rr.number("radius", default=0.5, lo=0.0, lo_open=True, hi=3.0),
@@ -646,6 +746,10 @@ def _parse_demonstrator(root: _Reader, A: int, duration: float) -> DemonstratorS
     return dem
 
 
+#: The frames demonstrations may be given in (``[demonstrations] frame``).
+DEMO_FRAMES = ("world", "base")
+
+
 def _parse_timing(root: _Reader) -> DemoTimingSpec:
     """``[demonstrations]``: how recorded time maps onto the task's duration."""
     r = root.table("demonstrations")
@@ -653,6 +757,9 @@ def _parse_timing(root: _Reader) -> DemoTimingSpec:
         timing=r.string("timing", default="stretch", choices=TIMINGS),
         idle_speed=r.number("idle_speed", default=0.01, lo=0.0, lo_open=True, hi=10.0),
         max_duration_ratio=r.number("max_duration_ratio", default=2.0, lo=1.0, hi=1e6),
+        frame=r.string("frame", default="world", choices=DEMO_FRAMES),
+        max_key_distance=r.number("max_key_distance", default=0.05, lo=0.0, lo_open=True,
+                                  hi=10.0),
     )
     r.done()
     if "idle_speed" in r.t and spec.timing != "trim":
@@ -695,6 +802,7 @@ def parse_task(data: Mapping[str, Any], source: str = "<task>") -> TaskSpec:
             rw.number("part_pos_weight", default=rate, lo=0.0, hi=1e12),
             rw.number("part_angle_weight", default=rate * _PART_LEVER**2, lo=0.0, hi=1e12),
         ) if kind == "assembly" else (0.0, 0.0)
+        limit_weight = rw.number("limit_weight", default=100.0, lo=0.0, hi=1e12)
         rw.done()
         learn = _parse_learn(root.table("learn", None))
         mating_axis = None
@@ -706,6 +814,10 @@ def parse_task(data: Mapping[str, Any], source: str = "<task>") -> TaskSpec:
             mt.done()
 
         rig = _parse_rig(root.table("rig"))
+        try:
+            rig.build()
+        except ConfigError as exc:
+            raise TaskFileError(f"rig: {exc}") from None
         A = rig.n_arms
 
         objects, grasps = _parse_objects(root)
@@ -756,10 +868,13 @@ def parse_task(data: Mapping[str, Any], source: str = "<task>") -> TaskSpec:
         th = root.table("thresholds")
         thresholds = {}
         for k in list(th.t):
-            thresholds[k] = th.number(k, lo=0.0, lo_open=True)
+            usage = k in USAGE_METRICS.values()  # a limit: never beyond it
+            thresholds[k] = th.number(k, lo=0.0, lo_open=True, hi=1.0 if usage else np.inf)
         th.done()
         if not thresholds:
             raise TaskFileError("thresholds: at least one success threshold is required")
+        for k in USAGE_METRICS.values():
+            thresholds.setdefault(k, 1.0)
 
         dem = _parse_demonstrator(root, A, duration) if "demonstrator" in data else None
         timing = _parse_timing(root) if "demonstrations" in data else DemoTimingSpec()
@@ -768,7 +883,8 @@ def parse_task(data: Mapping[str, Any], source: str = "<task>") -> TaskSpec:
         raise TaskFileError(f"{source}: {exc}") from None
     return TaskSpec(name, kind, description, duration, n_steps, rate, rig, scene,
                     tuple(targets), attitude, thresholds, base_penalty, dem, form,
-                    part_weights[0], part_weights[1], learn, timing, mating_axis, mating_length)
+                    part_weights[0], part_weights[1], learn, timing, mating_axis, mating_length,
+                    limit_weight)
 
 
 def builtin_tasks() -> tuple[str, ...]:

@@ -11,7 +11,10 @@ from dereps.sim.scene import BoxObject, Grasp, Scene
 
 # TCP pointing down with the fingers closing along world x (across the board width),
 # as in tasks/grasp.toml
-GRASP_QUAT = np.array([0.0, 0.70710678, -0.70710678, 0.0])
+GRASP_QUAT = np.array([0.0, 0.70710678, 0.70710678, 0.0])
+# The built-in tasks' start posture: the ready pose with the flange at -pi/4, whose TCP
+# already has GRASP_QUAT (the command stays within the Panda's joint limits)
+Q_START = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, -np.pi / 4])
 
 
 def board_scene(mass: float = 0.3) -> Scene:

@@ -8,12 +8,12 @@ pytest.importorskip("mujoco")
 
 from dereps.robots.rig import Rig  # noqa: E402
 
-from ._helpers import board_scene  # noqa: E402
+from ._helpers import Q_START, board_scene  # noqa: E402
 
 
 @pytest.fixture(scope="session")
 def dual_rig() -> Rig:
-    return Rig.dual_panda()
+    return Rig.dual_panda(q_init=Q_START)
 
 
 @pytest.fixture(scope="session")

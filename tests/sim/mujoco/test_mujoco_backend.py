@@ -279,3 +279,27 @@ def test_weld_mode_attaches_the_board_without_squeeze(dual_rig):
         z[mode] = r.object_pos[0, -1, 0, 2]
     assert z["friction"] < 0.2  # slipped out (or never lifted)
     assert z["weld"] > 0.34
+
+
+def test_a_command_beyond_the_limits_is_rate_limited_and_recorded(dual_rig):
+    """Sample 1 asks joint 1 for 2x its speed limit: MuJoCo executes it within the
+    limit (franka::limitRate), its record says by how much the command exceeded it;
+    sample 0 (within the limits) runs unchanged."""
+    be = MujocoBackend(dual_rig, Scene(), nthread=2)
+    t = np.linspace(0.0, 2.0, 51)
+    q = np.broadcast_to(dual_rig.q_init, (2, t.size, 2, 7)).copy()
+    ramp = np.clip((t - 0.5) / 1.0, 0.0, 1.0)
+    s = ramp * ramp * (3 - 2 * ramp)  # smoothstep, peak speed 1.5 x amplitude / 1 s
+    for k, amp in enumerate((0.5, 2.9)):  # 0.75 and 4.35 rad/s on joint 1 (limit 2.175)
+        q[k, :, 0, 0] += amp * s
+    r = be.execute_joint_targets(t, q)
+    u = r.limit_usage.usage
+    np.testing.assert_allclose(u[0, 0, 1], 0.75 / 2.175, rtol=0.02)
+    assert u[1, 0, 1] > 1.9
+    assert list(r.info["rate_limited"]) == [False, True]
+    # executed speeds: sample 0 follows its command, sample 1 stays within the limit
+    # (the servo tracks the limited setpoint stream; 5 % for its tracking error)
+    assert np.abs(r.joint_vel[0, :, 0, 0]).max() == pytest.approx(0.75, rel=0.05)
+    assert np.abs(r.joint_vel[1, :, 0, 0]).max() <= 1.05 * 2.175
+    # the limited arm lags, then arrives (the stream ends at the command's last point)
+    assert r.joint_pos[1, -1, 0, 0] == pytest.approx(q[1, -1, 0, 0], abs=0.05)

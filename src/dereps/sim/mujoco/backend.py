@@ -8,19 +8,27 @@ command's time grid.
 Pipeline of :meth:`MujocoBackend.execute`
 ------------------------------------------
 1. Inverse kinematics of every commanded pose with ``rig.ik_trajectory``
-   (official joint angles).  Samples whose IK fails are still simulated
-   (so every array is finite) but flagged ``failed`` with the reason.
+   (official joint angles; the public stage :meth:`MujocoBackend.joint_command`).
+   Samples whose IK fails are still simulated (so every array is finite)
+   but flagged ``failed`` with the reason.
 2. The joint trajectory (``G`` grid points) is interpolated to the physics
    steps (``cubic``: C2 spline through the grid points; ``linear``), giving a
    position and a velocity setpoint per step, mapped to the asset's joint
    zero (:func:`~dereps.sim.mujoco.scene.official_to_asset`), plus a
    feed-forward torque: the inverse dynamics (``mj_inverse``, no contacts)
    of the reference at the grid points, interpolated linearly.  The arms
-   start at rest at the first grid point.
+   start at rest at the first grid point.  The rig's joint limits
+   (``rig.limits``) hold: setpoints are clipped to the joint range, and a
+   sample whose command exceeds a speed or acceleration limit
+   (:func:`~dereps.robots.joint_limits.command_usage`, recorded in
+   ``Rollout.limit_usage``) has its setpoint stream rate-limited as
+   ``franka::limitRate`` would (:mod:`dereps.sim.rate_limit`): the arm lags
+   and overshoots instead of moving faster than it can.
 3. Gripper setpoints follow the scene's grasp schedule: open until
-   ``grasp.time``, then a ramp of ``close_duration`` seconds to the
-   squeezing target.  In ``grasp_mode="weld"`` a weld is also switched on
-   at ``grasp.time`` (see below).
+   ``grasp.time`` (or the close times given to
+   :meth:`MujocoBackend.execute_joint_targets` as ``grip_close``), then a ramp
+   of ``close_duration`` seconds to the squeezing target.  In
+   ``grasp_mode="weld"`` a weld is also switched on then (see below).
 4. The ``K`` samples run in C with :func:`mujoco.rollout` (one ``MjData``
    per thread, controls streamed through the ``CTRL`` (and ``EQ_ACTIVE``)
    control spec): no Python loop over physics steps.  Samples are processed
@@ -55,6 +63,7 @@ import copy
 import dataclasses
 import os
 import time as _time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -64,6 +73,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dereps.errors import BackendError, ConfigError, InvalidInputError, UnknownNameError
+from dereps.robots.joint_limits import command_usage
 from dereps.rotations import quat_conjugate, quat_multiply, quat_normalize, rotate
 from dereps.sim.command import validate_command
 from dereps.sim.mujoco.reaction import lead_base_motion, predict_base_motion
@@ -76,6 +86,7 @@ from dereps.sim.mujoco.scene import (
     build_model,
     official_to_asset,
 )
+from dereps.sim.rate_limit import rate_limit
 from dereps.sim.rollout import PoseCommand, Rollout
 from dereps.sim.scene import Scene
 
@@ -330,7 +341,7 @@ class MujocoBackend:
             d.qpos[L.base_qpos + 3:L.base_qpos + 7] = quat_normalize(self.rig.base_quat)
         d.qpos[L.finger_qpos.ravel()] = FINGER_OPEN
         for a in range(L.n_arms):
-            d.qpos[L.arm_qpos[a]] = official_to_asset(np.clip(self._q_init[a], *_limits()))
+            d.qpos[L.arm_qpos[a]] = official_to_asset(np.clip(self._q_init[a], *self._q_range()))
         state = np.empty(mujoco.mj_stateSize(m, _FULL))
         mujoco.mj_getState(m, d, state, _FULL)
         return state
@@ -359,10 +370,18 @@ class MujocoBackend:
         states[:, 1 + L.arm_qpos] = official_to_asset(q0)  # state = [time, qpos, ...]
         return states
 
+    def _q_range(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The rig's joint position range ``(q_min, q_max)``, (7,) rad each."""
+        lim = self.rig.limits
+        return np.asarray(lim.q_min), np.asarray(lim.q_max)
+
     # ------------------------------------------------------------------ execution
 
     def execute(self, command: PoseCommand) -> Rollout:
         """Run a batch of commanded TCP pose trajectories.
+
+        :meth:`joint_command` (the IK, leading the base's reaction on a
+        floating rig), then :meth:`execute_joint_targets`.
 
         Parameters
         ----------
@@ -383,13 +402,57 @@ class MujocoBackend:
         InvalidInputError
             Malformed command (shapes, non-finite values, time grid).
         """
+        t0 = _time.perf_counter()
+        t, q, ik_error, failed, failure = self._joint_command(command)
+        ik_time = _time.perf_counter() - t0
+        out = self.execute_joint_targets(t, q, ik_error=ik_error, failed=failed, failure=failure)
+        out.info["ik_time_s"] = ik_time
+        return out
+
+    def joint_command(self, command: PoseCommand) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                                            NDArray[np.bool_], tuple[str, ...]]:
+        """The joint setpoints :meth:`execute` streams for ``command`` (its first stage).
+
+        The IK of every commanded pose (``rig.ik_trajectory`` with the
+        backend's ``ik_options``); on a free-floating rig with
+        ``reaction_lead > 0`` the IK leads the base's predicted reaction
+        (:mod:`dereps.sim.mujoco.reaction`), so the joints differ from the
+        IK of the poses with the base at rest.  A sample whose IK gives
+        non-finite angles holds the arms' initial postures.
+
+        Parameters
+        ----------
+        command : PoseCommand
+            ``pos`` (K, G, A, 3) m, ``quat`` (K, G, A, 4), world frame, ``time`` (G,) s.
+
+        Returns
+        -------
+        q : ndarray, shape (K, G, A, 7)
+            Joint setpoints at ``command.time``, rad (official convention).
+        ik_error : ndarray, shape (K,)
+            Largest IK position residual of each sample, m (inf: non-finite).
+        failed : ndarray of bool, shape (K,)
+            Samples whose IK failed.
+        failure : tuple of str
+            Their reasons ('' for the others).
+
+        Raises
+        ------
+        InvalidInputError
+            Malformed command.
+        """
+        _, q, ik_error, failed, failure = self._joint_command(command)
+        return q, ik_error, failed, failure
+
+    def _joint_command(self, command: PoseCommand) -> tuple[NDArray, NDArray, NDArray, NDArray,
+                                                            tuple[str, ...]]:
+        """:meth:`joint_command` with the validated time grid first."""
         t, pos, quat = _check_command(command, self.n_arms)
         K = pos.shape[0]
-        t0 = _time.perf_counter()
         res = self.rig.ik_trajectory(pos, quat, **dict(self.config.ik_options))
         if self.layout.floating:
             for _ in range(self.config.reaction_lead):
-                q_lead = np.clip(np.asarray(res.q, dtype=float), *_limits())  # as executed
+                q_lead = np.clip(np.asarray(res.q, dtype=float), *self._q_range())  # as executed
                 q_lead[~np.all(np.isfinite(q_lead), axis=(1, 2, 3))] = self._q_init  # as below
                 bpos, bquat = predict_base_motion(
                     self.model, self.layout, self.initial_state(q_lead[:, 0]), t,
@@ -397,7 +460,6 @@ class MujocoBackend:
                 lpos, lquat = lead_base_motion(pos, quat, bpos, bquat, self.rig.base_pos,
                                                self.rig.base_quat)
                 res = self.rig.ik_trajectory(lpos, lquat, **dict(self.config.ik_options))
-        ik_time = _time.perf_counter() - t0
         q = np.array(res.q, dtype=float)
         if q.shape != pos.shape[:3] + (7,):
             raise BackendError(f"rig.ik_trajectory returned q of shape {q.shape}, expected "
@@ -414,10 +476,7 @@ class MujocoBackend:
         for k in np.flatnonzero(bad):
             failure[k] = failure[k] or "IK failed: non-finite joint angles"
             q[k] = self._q_init[None]
-        out = self.execute_joint_targets(t, q, ik_error=ik_error, failed=~ok | bad,
-                                         failure=tuple(failure))
-        out.info["ik_time_s"] = ik_time
-        return out
+        return t, q, ik_error, ~ok | bad, tuple(failure)
 
     def execute_joint_targets(
         self,
@@ -427,6 +486,7 @@ class MujocoBackend:
         ik_error: ArrayLike | None = None,
         failed: ArrayLike | None = None,
         failure: tuple[str, ...] | None = None,
+        grip_close: Mapping[int, float] | None = None,
     ) -> Rollout:
         """Simulate joint-space setpoint trajectories (the part of :meth:`execute` after IK).
 
@@ -444,6 +504,12 @@ class MujocoBackend:
             Samples already failed upstream (default none).
         failure : tuple of str, optional
             Their reasons.
+        grip_close : mapping of int to float, optional
+            When each arm's gripper starts closing, s (arm index -> time),
+            instead of the scene's grasp times: arms not in it stay open (a
+            replayed gripper timeline, :mod:`dereps.replay`).  In
+            ``grasp_mode="weld"`` the welds switch on at these times too.
+            Default: the scene's grasps (an arm closes at its earliest).
 
         Returns
         -------
@@ -466,8 +532,13 @@ class MujocoBackend:
         if len(reasons) != K:
             raise InvalidInputError(f"failure must have {K} entries, got {len(reasons)}")
         ik_err = np.zeros(K) if ik_error is None else np.asarray(ik_error, float).reshape(K)
-        lo, hi = _limits()
+        close_at = self._close_times(grip_close)
+        lo, hi = self._q_range()
         q = np.clip(q, lo, hi)
+        usage = command_usage(t, q, self.rig.limits)
+        # beyond a speed or acceleration limit the stream is rate-limited (franka::limitRate)
+        beyond = np.any(usage.usage[:, :, 1:3] > 1.0, axis=1)
+        limited = beyond.any(axis=1)
 
         dt = self.timestep
         n_phys = int(round(t[-1] / dt)) + 1
@@ -482,17 +553,18 @@ class MujocoBackend:
 
         rec = np.empty((K, G, nsens))
         unstable = ["" for _ in range(K)]
-        grip = self._gripper_schedule(n_phys)  # (n_phys, A) finger targets
+        grip = self._gripper_schedule(n_phys, close_at)  # (n_phys, A) finger targets
         t_start = _time.perf_counter()
         pool = self._rollout_pool()
         for s in range(0, K, chunk):
             e = min(K, s + chunk)
-            ctrl = self._controls(t, q[s:e], n_phys, grip)
+            ctrl = self._controls(t, q[s:e], n_phys, grip, limited[s:e])
             state0 = self.initial_state(q[s:e, 0])
             models: Any = self.model
             spec = _CTRL
             if weld:
-                models, eq_ctrl = self._weld_models(t, q[s:e], n_phys)
+                models, eq_ctrl = self._weld_models(t, q[s:e], n_phys,
+                                                    None if grip_close is None else close_at)
                 ctrl = np.concatenate([ctrl, eq_ctrl], axis=-1)
                 spec = _CTRL | _EQ
             sens = np.empty((e - s, n_phys, nsens))
@@ -530,6 +602,7 @@ class MujocoBackend:
             failed=failed_,
             failure=tuple(reasons),
             ik_error=ik_err,
+            limit_usage=usage,
             info={
                 "physics_steps": int(K * n_phys),
                 "steps_per_sample": int(n_phys),
@@ -541,21 +614,52 @@ class MujocoBackend:
                 "grasp_mode": self.options.grasp_mode,
                 "finger_pos": rec[:, :, L.sens_finger_pos],
                 "joint_target": q,
+                "rate_limited": limited,
             },
         )
 
     # ------------------------------------------------------------------ controls
 
-    def _gripper_schedule(self, n_phys: int) -> NDArray[np.float64]:
-        """Finger position targets per physics step and arm, m, shape (n_phys, A)."""
+    def _close_times(self, grip_close: Mapping[int, float] | None) -> dict[int, float]:
+        """Per-arm gripper close times, s: ``grip_close`` (validated) or the scene's earliest grasps."""
+        if grip_close is None:
+            first: dict[int, float] = {}
+            for g in self.scene.grasps:  # an arm's gripper closes at its earliest grasp
+                first[int(g.arm)] = min(float(g.time), first.get(int(g.arm), np.inf))
+            return first
+        if not isinstance(grip_close, Mapping):
+            raise InvalidInputError(f"grip_close must map arm indices to times, got "
+                                    f"{type(grip_close).__name__}")
+        out: dict[int, float] = {}
+        for arm, when in grip_close.items():
+            if (isinstance(arm, bool) or not isinstance(arm, int | np.integer)
+                    or not 0 <= arm < self.n_arms):
+                raise InvalidInputError(f"grip_close: arm {arm!r} is not an arm index in "
+                                        f"0..{self.n_arms - 1}")
+            try:
+                tc = float(when)
+            except (TypeError, ValueError):
+                raise InvalidInputError(f"grip_close: the time of arm {arm} must be a number of "
+                                        f"seconds, got {when!r}") from None
+            if not (np.isfinite(tc) and tc >= 0):
+                raise InvalidInputError(f"grip_close: the time of arm {arm} must be finite and "
+                                        f">= 0 s, got {when!r}")
+            out[int(arm)] = tc
+        return out
+
+    def _gripper_schedule(self, n_phys: int, close_at: Mapping[int, float] | None = None
+                          ) -> NDArray[np.float64]:
+        """Finger position targets per physics step and arm, m, shape (n_phys, A).
+
+        ``close_at``: arm -> time its gripper starts closing, s (default the
+        scene's, :meth:`_close_times`); the other arms stay open.
+        """
         dt = self.timestep
         ts = np.arange(n_phys) * dt
         out = np.full((n_phys, self.n_arms), FINGER_OPEN)
         close = self.options.gains.finger_close
         ramp = self.config.close_duration
-        first: dict[int, float] = {}
-        for g in self.scene.grasps:  # an arm's gripper closes at its earliest grasp
-            first[int(g.arm)] = min(float(g.time), first.get(int(g.arm), np.inf))
+        first = self._close_times(None) if close_at is None else close_at
         for arm, t_close in first.items():
             if ramp > 0:
                 frac = np.clip((ts - t_close) / ramp, 0.0, 1.0)
@@ -564,8 +668,14 @@ class MujocoBackend:
             out[:, arm] = FINGER_OPEN + frac * (close - FINGER_OPEN)
         return out
 
-    def _controls(self, t: NDArray, q: NDArray, n_phys: int, grip: NDArray) -> NDArray[np.float64]:
+    def _controls(self, t: NDArray, q: NDArray, n_phys: int, grip: NDArray,
+                  limited: NDArray | None = None) -> NDArray[np.float64]:
         """Per-step control vectors (Kc, n_phys, nu) of the joint servos and fingers.
+
+        The setpoint streams of the samples ``limited`` (Kc,) bool are
+        rate-limited to the rig's speed and acceleration limits
+        (:func:`~dereps.sim.rate_limit.rate_limit`), as the real arm's
+        controller would.
 
         The setpoint of physics step ``j`` is the reference at its start,
         ``t = j dt``: with the velocity setpoint and MuJoCo's semi-implicit
@@ -596,7 +706,17 @@ class MujocoBackend:
         vel[ts >= t[-1]] = 0.0
         knot_vel[-1] = 0.0
         knot_acc[-1] = 0.0
-        lo, hi = _limits()
+        lim = self.rig.limits
+        if limited is not None and limited.any():
+            n_col = A * J
+            for k in np.flatnonzero(limited):
+                cols = slice(k * n_col, (k + 1) * n_col)
+                p_lim, v_lim = rate_limit(pos[:, cols], dt, np.tile(lim.qd_max, A),
+                                          np.tile(lim.qdd_max, A))
+                pos[:, cols] = p_lim
+                vel[:-1, cols] = v_lim[1:]  # the velocity over the step that starts here
+                vel[-1, cols] = 0.0
+        lo, hi = self._q_range()
         pos = np.clip(pos.reshape(n_phys, Kc, A, J), lo - ASSET_JOINT_OFFSET, hi - ASSET_JOINT_OFFSET)
         vel = vel.reshape(n_phys, Kc, A, J)
         L = self.layout
@@ -660,8 +780,12 @@ class MujocoBackend:
                 tau[g, k] = d.qfrc_inverse[dof]
         return tau.reshape(G, Kc, A, J)
 
-    def _weld_models(self, t: NDArray, q: NDArray, n_phys: int) -> tuple[list, NDArray]:
-        """Per-sample model copies with planned weld poses, and EQ_ACTIVE controls."""
+    def _weld_models(self, t: NDArray, q: NDArray, n_phys: int,
+                     close_at: Mapping[int, float] | None = None) -> tuple[list, NDArray]:
+        """Per-sample model copies with planned weld poses, and EQ_ACTIVE controls.
+
+        ``close_at`` (arm -> s) overrides the grasps' times (an arm not in it gets no weld).
+        """
         m, d, L = self.model, self._scratch, self.layout
         Kc = q.shape[0]
         dt = self.timestep
@@ -673,8 +797,11 @@ class MujocoBackend:
             mk = copy.copy(m)
             for g in self.scene.grasps:
                 a = int(g.arm)
+                if close_at is not None and a not in close_at:
+                    continue
+                t_grasp = float(g.time) if close_at is None else close_at[a]
                 eq = L.weld_eq[(a, g.obj)]
-                gi = int(np.argmin(np.abs(t - g.time)))
+                gi = int(np.argmin(np.abs(t - t_grasp)))
                 d.qpos[:] = self._template[1:1 + m.nq]
                 d.qpos[L.arm_qpos[a]] = official_to_asset(q[k, gi, a])
                 mujoco.mj_kinematics(m, d)
@@ -692,7 +819,7 @@ class MujocoBackend:
                 data[6:10] = rel_q
                 data[10] = 1.0
                 mk.eq_data[eq] = data
-                eq_ctrl[k, ts >= g.time, eq] = 1.0
+                eq_ctrl[k, ts >= t_grasp, eq] = 1.0
             models.append(mk)
         return models, eq_ctrl
 
@@ -727,12 +854,6 @@ class MujocoBackend:
                 if not speed[first] <= self.config.max_joint_speed else
                 "an object left the workspace")
         return f"unstable physics at t = {first * dt:.3f} s: {what}"
-
-
-def _limits() -> tuple[NDArray, NDArray]:
-    from dereps.robots import panda
-
-    return np.asarray(panda.Q_MIN), np.asarray(panda.Q_MAX)
 
 
 def _same_layout(a: SceneLayout, b: SceneLayout) -> bool:

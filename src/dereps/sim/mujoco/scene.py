@@ -73,6 +73,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dereps.errors import BackendError, ConfigError, InvalidInputError, UnknownNameError
+from dereps.robots.joint_limits import PANDA, JointLimits
 from dereps.rotations import quat_from_axis_angle, quat_multiply, quat_normalize, quat_to_matrix
 from dereps.sim.scene import BoxObject, Scene
 
@@ -531,8 +532,12 @@ def franka_arm_spec(
     gains: ServoGains | None = None,
     pad_solref: tuple[float, float] = (0.01, 1.0),
     pad_solimp: tuple[float, ...] = (0.95, 0.99, 0.001, 0.5, 2.0),
+    limits: JointLimits = PANDA,
 ) -> mujoco.MjSpec:
     """Single-arm spec of the corrected gymnasium-robotics Panda, with servos and TCP site.
+
+    The joint ranges and the servos' setpoint ranges are those of ``limits``
+    (the Panda's by default; the FR3 has the same kinematics).
 
     Element names (before the per-arm prefix): bodies ``link0`` ... ``link7``,
     ``left_finger``, ``right_finger``; joints ``joint1`` ... ``joint7``,
@@ -548,7 +553,6 @@ def franka_arm_spec(
     -------
     mujoco.MjSpec
     """
-    from dereps.robots import panda
 
     gains = gains or ServoGains()
     spec = mujoco.MjSpec.from_string(_arm_xml())
@@ -566,8 +570,8 @@ def franka_arm_spec(
     spec.body("panda0_leftfinger").name = "left_finger"
     spec.body("panda0_rightfinger").name = "right_finger"
 
-    lo = panda.Q_MIN - ASSET_JOINT_OFFSET
-    hi = panda.Q_MAX - ASSET_JOINT_OFFSET
+    lo = limits.q_min - ASSET_JOINT_OFFSET
+    hi = limits.q_max - ASSET_JOINT_OFFSET
     for i in range(N_ARM_JOINTS):
         j = spec.joint(f"robot:panda0_joint{i + 1}")
         j.name = f"joint{i + 1}"
@@ -611,7 +615,7 @@ def franka_arm_spec(
         rgba=[1.0, 0.2, 0.2, 0.0], group=4,
     )
 
-    qd_max = panda.QD_MAX
+    qd_max = limits.qd_max
     for i in range(N_ARM_JOINTS):
         act = spec.add_actuator(name=f"joint{i + 1}", target=f"joint{i + 1}",
                                 trntype=mujoco.mjtTrn.mjTRN_JOINT)
@@ -823,7 +827,8 @@ def build_spec(rig: Any, scene: Scene, options: SceneOptions | None = None) -> m
 
     # ---- arms
     pad_solref = options.pad_solref or (2.0 * options.timestep, 1.0)
-    arm_spec = franka_arm_spec(options.gains, pad_solref, options.pad_solimp)
+    arm_spec = franka_arm_spec(options.gains, pad_solref, options.pad_solimp,
+                               getattr(rig, "limits", PANDA))
     for i, (_, pos, quat) in enumerate(arms):
         frame = base.add_frame(pos=pos, quat=quat_normalize(quat))
         # attach a whole copy of the arm spec: bodies, actuators, defaults, meshes
