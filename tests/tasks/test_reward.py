@@ -348,3 +348,37 @@ def test_the_insertion_axis_splits_depth_from_lateral_offset(offset: list[float]
     # the parts relative to each other, and the moved part against where its dock puts it
     w = task.part_pos_weight + task.reward_rate
     assert ev.rewards[0] == pytest.approx(-w * (dx**2 + dy**2 + dz**2), rel=1e-9)
+
+
+def _with_usage(ro: Rollout, usage: np.ndarray) -> Rollout:
+    """``ro`` with a joint command that used ``usage`` (K, A, 4) of the limits."""
+    from dereps.robots.joint_limits import LimitUsage
+
+    z = np.zeros(usage.shape)
+    return _with(ro, limit_usage=LimitUsage(usage=usage, joint=z.astype(np.int64), time=z, value=z))
+
+
+@pytest.mark.parametrize("name", ["assembly", "grasp", "space_assembly3"])
+def test_a_command_beyond_a_limit_threshold_costs_and_is_not_a_success(name: str) -> None:
+    """Usage within the thresholds costs nothing; beyond, limit_weight * excess^2 per arm
+    and kind, in the reward and in the residuals, and the sample is not a success."""
+    task = load_task(name)
+    assert task.thresholds["joint_speed_usage"] == 0.9  # the built-ins' 10 % margin
+    ro = _rollout(task, K=3)
+    A = task.n_arms
+    usage = np.full((3, A, 4), 0.5)
+    usage[1, 0, 1] = 0.95  # 0.05 beyond the speed threshold
+    usage[2, A - 1, 2] = 1.2  # 0.3 beyond the acceleration threshold (and beyond the limit)
+    base = evaluate(task, ro)
+    ev = evaluate(task, _with_usage(ro, usage))
+    assert ev.metrics["joint_speed_usage"].tolist() == [0.5, 0.95, 0.5]
+    assert ev.metrics["joint_accel_usage"].tolist() == [0.5, 0.5, 1.2]
+    np.testing.assert_array_equal(ev.success, [base.success[0], False, False])
+    extra = task.limit_weight * np.array([0.0, 0.05**2, 0.3**2])
+    if task.kind == "assembly":
+        np.testing.assert_allclose(base.rewards - ev.rewards, extra, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(np.sum(ev.residuals**2, 1), -ev.rewards, rtol=1e-10)
+    else:
+        np.testing.assert_allclose(ev.rewards, base.rewards * np.exp(-extra), rtol=1e-9)
+    # a rollout without a joint command (limit_usage None) reports zero usage
+    assert base.metrics["joint_jerk_usage"].tolist() == [0.0, 0.0, 0.0]

@@ -6,6 +6,7 @@ import tomllib
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from dereps.errors import DerepsError, TaskFileError, UnknownNameError
@@ -244,3 +245,47 @@ def test_the_task_keys_are_the_demonstrators_key_poses() -> None:
     assert isinstance(dem, DemonstratorSpec) and all(isinstance(k, KeyPose) for k in dem.keys)
     with pytest.warns(DeprecationWarning, match="KeyPose"):
         assert spec.KeySpec is KeyPose
+
+
+def test_limit_thresholds_default_to_the_limits_and_cannot_exceed_them() -> None:
+    data = _builtin("assembly")
+    for k in ("joint_position_usage", "joint_speed_usage", "joint_accel_usage", "joint_jerk_usage"):
+        del data["thresholds"][k]
+    t = parse_task(data)
+    assert [t.thresholds[k] for k in ("joint_position_usage", "joint_speed_usage",
+                                      "joint_accel_usage", "joint_jerk_usage")] == [1.0] * 4
+    data["thresholds"]["joint_speed_usage"] = 1.2
+    with pytest.raises(TaskFileError, match=r"thresholds.joint_speed_usage"):
+        parse_task(data)
+    data["thresholds"]["joint_speed_usage"] = 0.8
+    data["reward"]["limit_weight"] = -1.0
+    with pytest.raises(TaskFileError, match=r"reward.limit_weight"):
+        parse_task(data)
+
+
+def test_the_rig_takes_limits_postures_and_base_poses_per_arm() -> None:
+    from dereps.robots.joint_limits import FR3
+
+    data = _builtin("assembly")
+    data["rig"]["limits"] = "fr3"
+    data["rig"]["arms"] = [
+        {"pos": [0.0, 0.4, 0.0], "quat": [0.9238795, 0.0, 0.0, -0.3826834]},  # turned -45 deg
+        {"pos": [0.05, -0.35, 0.02], "q_init": [0.1, -0.7, 0.0, -2.3, 0.0, 1.6, -0.8]},
+    ]
+    rig = parse_task(data).rig.build()
+    assert rig.limits is FR3
+    pos, quat = rig.arm_base_world()
+    np.testing.assert_allclose(pos, [[0.0, 0.4, 0.0], [0.05, -0.35, 0.02]])
+    np.testing.assert_allclose(quat[0], [0.9238795, 0.0, 0.0, -0.3826834], atol=1e-7)
+    np.testing.assert_allclose(rig.q_init[1], [0.1, -0.7, 0.0, -2.3, 0.0, 1.6, -0.8])
+    np.testing.assert_allclose(rig.q_init[0], data["rig"]["q_init"])  # the rig's own
+    data["rig"]["limits"] = "ur5"
+    with pytest.raises(TaskFileError, match=r"rig.limits.*panda.*fr3"):
+        parse_task(data)
+    data["rig"]["limits"] = "fr3"
+    data["rig"]["arms"][1]["q_init"] = [0.0, 0.0, 0.0, -2.0, 0.0, 0.3, 0.0]  # FR3 joint 6 >= 0.5445
+    with pytest.raises(TaskFileError, match=r"rig: arm1.q_init .* outside the fr3 joint limits"):
+        parse_task(data)
+    data["rig"]["arms"] = data["rig"]["arms"][:1]
+    with pytest.raises(TaskFileError, match=r"rig.arms has 1 tables; the rig has 2 arms"):
+        parse_task(data)
