@@ -415,8 +415,10 @@ def test_an_unreachable_ray_cluster_is_reported_and_nothing_written(tmp_path: Pa
                 "--ray", address, "--out", str(out),
                 RAY_CLIENT_INITIAL_CONNECTION_TIMEOUT_S="1", RAY_CLIENT_MAX_CONNECTION_TIMEOUT_S="1")
     assert r.returncode == 2, r.stderr
-    assert r.stderr.strip().splitlines()[-1].startswith(
-        f"error: cannot start or reach Ray at {address!r}: ConnectionError")
+    # what dereps promises: one line naming the address; Ray's own reason depends on its
+    # version and on the other clusters of the machine (ConnectionError, AuthenticationError)
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"error: cannot start or reach Ray at {address!r}: "), last
     assert "Traceback" not in r.stderr
     assert not out.exists()
 

@@ -507,7 +507,9 @@ class _RayExecutor:
                              include_dashboard=False, log_to_driver=False)
                 else:
                     ray.init(address=address, log_to_driver=False)
-            except (ConnectionError, RuntimeError, ValueError) as exc:
+            except (ConnectionError, RuntimeError, ValueError, ray.exceptions.RayError) as exc:
+                # which one depends on Ray's version and on other clusters of the machine
+                # (refused, timed out, another cluster's token authentication): one error
                 raise BackendError(f"cannot start or reach Ray at {address!r}: {_describe(exc)}") from None
             self.started = True
         self.remote = ray.remote(num_cpus=1, max_retries=0)(run_one)
