@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean sysdeps
+.PHONY: demo test lint bench clean sysdeps lock install
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -19,9 +19,21 @@ sysdeps:
 	  else echo "warning: EGL/Mesa missing; rendering will be unavailable"; fi; \
 	fi
 
-$(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install -q -e ".[dev]"
+# The locked versions (constraints.txt): every fresh install (CI's too) gets the
+# same libraries; pyproject.toml keeps the library's own ranges loose for users.
+$(STAMP): pyproject.toml constraints.txt | $(BIN)/python
+	$(BIN)/python -m pip install -q -c constraints.txt -e ".[dev]"
 	touch $(STAMP)
+
+# Refresh the lock: the newest versions pyproject.toml allows, in a scratch venv.
+lock:
+	rm -rf .venv-lock && $(PY) -m venv .venv-lock
+	.venv-lock/bin/python -m pip install -q --upgrade pip
+	.venv-lock/bin/python -m pip install -q -e ".[dev]"
+	{ echo "# The versions make demo, make test and CI install (pip install -c constraints.txt)."; \
+	  echo "# The library's own ranges (pyproject.toml) stay loose for users. Refresh: make lock."; \
+	  .venv-lock/bin/pip freeze | grep -v "^-e \|^dereps[=@ ]"; } > constraints.txt
+	rm -rf .venv-lock
 
 install: sysdeps $(STAMP)
 
