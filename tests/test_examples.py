@@ -21,7 +21,8 @@ def _run(script: str, *args: str, timeout: float = 300) -> subprocess.CompletedP
 
 
 def test_every_example_is_smoke_run_here():
-    tested = {"quickstart.py", "render_scene.py", "render_space.py", "grasp_search_space.py"}
+    tested = {"quickstart.py", "render_scene.py", "render_space.py", "grasp_search_space.py",
+              "ros2_follow_joint_trajectory.py", "plot_frames.py"}
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
 
 
@@ -66,3 +67,35 @@ def test_the_grasp_is_learned_in_the_task_shaped_search_space_and_not_without_it
     plain = _run("grasp_search_space.py", "--updates", "10", "--seed", "0", "--no-space")
     assert plain.returncode == 0, plain.stderr
     assert "thresholds not met" in plain.stdout, plain.stdout
+
+
+def test_ros2_follow_joint_trajectory_builds_the_goal_of_an_exported_arm(tmp_path):
+    import json
+
+    from dereps.export import export_run
+    from dereps.learn import config_for_method, learn
+
+    from .own_data import recordings, write_task
+
+    task = write_task(tmp_path / "my.toml")
+    learn(config_for_method("promp-condition", task=str(task), backend="kinematic"),
+          tmp_path / "run", demos=recordings(tmp_path, n=10), figures=False)
+    export_run(tmp_path / "run", tmp_path / "x", rate=50.0)
+    res = _run("ros2_follow_joint_trajectory.py", str(tmp_path / "x" / "mean_arm1.json"),
+               "--controller", "right_joint_trajectory_controller", "--print")
+    assert res.returncode == 0, res.stderr
+    goal = json.loads(res.stdout)
+    assert set(goal) == {"trajectory", "path_tolerance", "goal_tolerance", "goal_time_tolerance"}
+    traj = goal["trajectory"]
+    assert traj == json.loads((tmp_path / "x" / "mean_arm1.json").read_text())
+    assert traj["joint_names"] == [f"right_fr3_joint{j}" for j in range(1, 8)]
+    assert traj["points"][-1]["velocities"] == [0.0] * 7
+    assert "/right_joint_trajectory_controller/follow_joint_trajectory" in res.stderr
+
+
+def test_plot_frames_draws_a_tasks_frames(tmp_path):
+    out = tmp_path / "frames.png"
+    res = _run("plot_frames.py", "--task", "space_assembly3", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    assert f"wrote {out}" in res.stdout
+    _image_is_a_scene(out)

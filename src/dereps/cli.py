@@ -347,20 +347,64 @@ def export(
     rate: Annotated[float, typer.Option(help="Samples per second, Hz (Franka: 1000).")] = 1000.0,
     samples: Annotated[int, typer.Option(help="Also export this many draws of the final search distribution.")] = 0,
     seed: Annotated[int, typer.Option(help="Seed of the draws.")] = 0,
-    force: Annotated[bool, typer.Option(help="Export despite joint limit violations; overwrite files in --out.")] = False,
+    joint_names: Annotated[str, typer.Option(help="Joint names: franka_ros2 (left_fr3_joint1, ...), panda (arm0_panda_joint1, ...) or a template with {arm}, {i}, {j}, {prefix}.")] = "franka_ros2",
+    home: Annotated[str | None, typer.Option(help="Home posture the trajectory starts from: 'ready' or 7 (or 7 per arm) comma-separated angles, rad.", show_default="the rig's start posture")] = None,
+    rest_ramp: Annotated[float, typer.Option(help="Seconds over which the skill starts from and comes to rest.")] = 0.4,
+    overwrite: Annotated[bool, typer.Option(help="Replace a previous export in --out (only the files its export.json lists are removed).")] = False,
+    ignore_limits: Annotated[bool, typer.Option(help="Export despite joint limit violations (listed in export.json).")] = False,
+    force: Annotated[bool, typer.Option("--force", hidden=True)] = False,
 ) -> None:
-    """Export the learned skill as joint trajectories (CSV, ROS 2 JointTrajectory JSON, TCP poses)."""
+    """Export the learned skill as ROS 2 JointTrajectory JSON (per arm and combined), CSV and a gripper timeline."""
     from dereps.export import export_run
 
+    if force:
+        typer.secho("error: --force is split: --overwrite replaces a previous export in --out, "
+                    "--ignore-limits exports despite joint limit violations", err=True, fg="red")
+        raise typer.Exit(2)
     try:
-        res = export_run(run_dir, out, rate=rate, samples=samples, seed=seed, force=force)
+        res = export_run(run_dir, out, rate=rate, samples=samples, seed=seed,
+                         joint_names=joint_names, home=home, rest_ramp=rest_ramp,
+                         overwrite=overwrite, ignore_limits=ignore_limits)
     except (DerepsError, OSError) as exc:
         _fail(exc)
     for v in res.violations:
-        typer.secho(f"warning: exported despite: {v}", err=True, fg="yellow")
-    typer.echo(f"wrote {len(res.names)} trajector{'y' if len(res.names) == 1 else 'ies'} of "
-               f"{res.n_points} points to {out}/ ({', '.join(res.names)}; .csv, .json, _tcp.csv, "
-               "export.json)")
+        typer.secho(f"warning: exported despite: {_printable(v)}", err=True, fg="yellow")
+    n = len(res.names)
+    typer.echo(f"wrote {n} trajector{'y' if n == 1 else 'ies'} to {out}/ ({', '.join(res.names)}: "
+               f"{res.n_points[0]} points, {res.duration[0]:.3f} s with a {res.home_duration[0]:.3f} s "
+               "home segment; .json per arm and combined, .csv, _tcp.csv, _gripper.json, export.json)")
+    usage = ", ".join(f"{k} {100 * v:.0f} %" for k, v in res.usage.items())
+    typer.echo(f"largest use of the joint limits: {usage}")
+
+
+@app.command()
+def replay(
+    export_dir: Annotated[Path, typer.Argument(help="A directory written by `dereps export`.")],
+    trajectory: Annotated[str, typer.Option(help="The exported trajectory to replay.")] = "mean",
+) -> None:
+    """Run an export's joint trajectories and gripper timeline on MuJoCo; compare with the task's thresholds."""
+    try:
+        from dereps.replay import replay_export
+
+        res = replay_export(export_dir, trajectory)
+    except (DerepsError, OSError) as exc:
+        _fail(exc)
+    typer.echo(f"replay of {export_dir}/{trajectory} on MuJoCo, task {res.task}:")
+    typer.echo(f"  {'metric':32s} {'value':>11s} {'threshold':>11s}  pass")
+    for k, v in res.metrics.items():
+        if k in res.thresholds:
+            typer.echo(f"  {k:32s} {v:11.3e} {res.thresholds[k]:11.3e}  "
+                       f"{'yes' if res.passed[k] else 'NO'}")
+        else:
+            typer.echo(f"  {k:32s} {v:11.3e} {'':11s}")
+    if res.failure:
+        typer.echo(f"the rollout failed: {_printable(res.failure)}")
+    failing = [k for k, ok in res.passed.items() if not ok]
+    if res.success:
+        typer.echo("meets the task's thresholds")
+    else:
+        typer.echo("does not meet the task's thresholds: " + (", ".join(
+            f"{k} {res.metrics[k]:.3g} > {res.thresholds[k]:.3g}" for k in failing) or "the rollout failed"))
 
 
 @app.command()

@@ -22,6 +22,7 @@ __all__ = [
     "OutputDirError",
     "BackendError",
     "JointLimitError",
+    "ExportFileError",
     "DerepsWarning",
 ]
 
@@ -108,7 +109,11 @@ class BackendError(DerepsError):
 
 
 class JointLimitError(DerepsError, ValueError):
-    """A joint trajectory leaves the robot's position, velocity or acceleration limits."""
+    """A joint trajectory leaves the robot's position, velocity, acceleration or jerk limits."""
+
+
+class ExportFileError(DerepsError):
+    """An export directory (``dereps export``) lacks a file, or holds one that does not fit it."""
 
 
 class DerepsWarning(UserWarning):

@@ -1,59 +1,131 @@
-"""Export a learned skill as joint trajectories a real robot can run.
+"""Export a learned skill as joint trajectories a ROS 2 controller accepts.
 
-:func:`export_run` reads a finished run directory (:func:`dereps.run.load_run`),
-samples its skill (the learned mean and optionally ``N`` draws from the
-final search distribution) at a fixed rate (default 1 kHz, the Franka
-control rate), solves every arm's joint trajectory with the IK the backends
-use (:func:`dereps.robots.joint_trajectory.joint_trajectory`) and writes,
-per trajectory ``NAME`` (``mean``, ``sample_000``, ...):
+:func:`export_run` reads a finished run directory (:func:`dereps.run.load_run`)
+and writes, per trajectory ``NAME`` (``mean``, and ``sample_000``, ... for
+draws from the final search distribution):
 
-``NAME.csv``       ``time`` (s), then every joint's position (``{joint}_pos``, rad),
-                   velocity (``{joint}_vel``, rad/s) and acceleration
-                   (``{joint}_acc``, rad/s^2); joints ``{arm}_panda_joint1..7``
-``NAME.json``      the same as a ROS 2 ``trajectory_msgs/JointTrajectory``:
-                   ``header``, ``joint_names``, ``points[{positions, velocities,
-                   accelerations, effort, time_from_start{sec, nanosec}}]``
-``NAME_tcp.csv``   the TCP poses followed, in the demonstration CSV layout
-                   (``time, arm0_x, ..., arm0_qz, arm1_x, ...``; m, (w, x, y, z), world frame)
+``NAME.json``          all joints as one ROS 2 ``trajectory_msgs/JointTrajectory``
+                       (``header``, ``joint_names``, ``points[{positions, velocities,
+                       accelerations, effort, time_from_start{sec, nanosec}}]``)
+``NAME_<arm>.json``    the same points, one arm's 7 joints: one message per arm,
+                       for one ``joint_trajectory_controller`` per arm (franka_ros2's
+                       dual-arm setups)
+``NAME.csv``           ``time`` (s), ``skill_time`` (s, the skill's own clock; 0
+                       during the home segment), then every joint's position
+                       (``{joint}_pos``, rad), velocity (``{joint}_vel``, rad/s) and
+                       acceleration (``{joint}_acc``, rad/s^2)
+``NAME_tcp.csv``       the TCP poses of the exported joints (forward kinematics, base
+                       at its initial pose), in the demonstration CSV layout
+                       (``time, arm0_x, ..., arm0_qz, ...``; m, (w, x, y, z), world frame)
+``NAME_gripper.json``  the grippers' own timeline: per arm, the goals of
+                       ``franka_msgs/action/Move`` (open) and ``Grasp`` (close), with
+                       their ``time_from_start`` on the same clock as ``NAME.json``
 
-and ``export.json`` (what was exported from where, at which rate, the IK
-residuals and any limit violation that ``force`` let through).
+plus ``task.toml`` (the run's task file, copied) and ``export.json`` (what
+was exported from where, the rate, joint names, home segment, rest ramp,
+limits, the largest usage of each limit, violations let through, files).
 
-Nothing is written when a trajectory leaves the Panda's joint position,
-velocity or acceleration limits or the IK misses a pose (the error names
-the trajectory, joint, time and value), unless ``force``.
+How a trajectory is made
+------------------------
+1. *The skill's joints*, ``q(s)`` for skill time ``s`` in ``[0, T]``: on a
+   fixed base, the skill's TCP poses sampled at the export rate
+   (:func:`dereps.feasibility.skill_poses`) through the IK the backends use;
+   on a free-floating rig of a MuJoCo run, the backend's own joint command
+   (:meth:`dereps.sim.mujoco.backend.MujocoBackend.joint_command`, whose IK
+   leads the base's reaction) on the task's grid.  Between samples: the
+   not-a-knot cubic spline through them (the MuJoCo backend's interpolation),
+   whose derivatives are exact.
+2. *At rest at both ends*: the skill runs on the warped clock of
+   :class:`~dereps.robots.joint_trajectory.RestWarp` (rest ramp ``T_r``,
+   default 0.4 s): same path, velocity and acceleration exactly 0 at the
+   first and last point (``joint_trajectory_controller`` rejects a goal that
+   ends moving), the skill part ``T + T_r`` long.
+3. *From home*: a synchronised minimum-jerk quintic from the home posture
+   (default the rig's start posture ``rig.q_init``; ``"ready"``: Franka's
+   ready pose) to the skill's first posture, as short as the joint limits
+   allow with a 0.9 margin (:func:`~dereps.robots.joint_trajectory.min_jerk_duration`),
+   rounded up to the sample period; omitted when the postures are equal.
+4. *Checked*: positions, velocities, accelerations and jerks (exact
+   derivatives of the spline, the warp and the quintic) against the rig's
+   joint limits (``rig.limits``).  A violation, or an IK that misses a pose,
+   refuses the export (:class:`~dereps.errors.JointLimitError`, nothing
+   written) unless ``ignore_limits``.
+
+Joint names: :func:`dereps.robots.joint_trajectory.joint_names` (default
+``franka_ros2``: ``left_fr3_joint1..7`` and ``right_fr3_joint1..7`` for two
+arms).  Frames: joint positions are the official Franka angles, every arm's
+in its own joint space; TCP poses are in the world frame of the task (arm
+base poses: :meth:`dereps.robots.Rig.arm_base_world`, recorded in
+``export.json``).
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
-from collections.abc import Sequence
+import math
+import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from dereps.errors import ConfigError, JointLimitError, OutputDirError
-from dereps.feasibility import skill_poses, uniform_times
+from dereps.feasibility import uniform_times
+from dereps.robots.joint_limits import KINDS, JointLimits
 from dereps.robots.joint_trajectory import (
     JointTrajectory,
-    Violation,
-    joint_trajectory,
+    RestWarp,
     limit_violations,
+    min_jerk_duration,
+    min_jerk_segment,
 )
+from dereps.robots.joint_trajectory import joint_names as _joint_names
+from dereps.robots.panda import Q_HOME
 
-__all__ = ["ExportResult", "export_run", "ros_joint_trajectory", "DEFAULT_RATE", "IK_TOL_M",
-           "IK_TOL_RAD"]
+__all__ = [
+    "ExportResult",
+    "export_run",
+    "ros_joint_trajectory",
+    "parse_home",
+    "DEFAULT_RATE",
+    "DEFAULT_REST_RAMP",
+    "HOME_MARGIN",
+    "READY",
+    "IK_TOL_M",
+    "IK_TOL_RAD",
+    "GRIPPER_OPEN_WIDTH",
+    "GRIPPER_SPEED",
+    "GRASP_FORCE",
+    "GRASP_EPSILON",
+]
 
 #: Default sample rate of an export, Hz (Franka's control rate).
 DEFAULT_RATE = 1000.0
+#: Default rest ramp of the time warp at each end, s.
+DEFAULT_REST_RAMP = 0.4
+#: Fraction of each joint limit the home segment may use.
+HOME_MARGIN = 0.9
+#: Franka's ready pose, rad (libfranka's examples; ``dereps.robots.panda.Q_HOME``).
+READY = Q_HOME
 #: IK residuals above which an exported pose counts as missed (those of the backends' IK).
 IK_TOL_M = 1e-3
 IK_TOL_RAD = 1e-2
+#: The Franka Hand's widest opening, m (the open command).
+GRIPPER_OPEN_WIDTH = 0.08
+#: Finger speed of the gripper commands, m/s (opening width per second).
+GRIPPER_SPEED = 0.1
+#: Grasp force, N (the MuJoCo backend's finger force limit, ``ServoGains.grasp_force``).
+GRASP_FORCE = 60.0
+#: Tolerance of a grasp whose width is known, m (inner and outer).
+GRASP_EPSILON = 0.005
+#: Postures closer than this (rad, every joint) need no home segment.
+_SAME_POSTURE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -67,25 +139,42 @@ class ExportResult:
         Every file written (``export.json`` last).
     names : tuple of str
         The trajectories (``mean``, ``sample_000``, ...).
-    n_points : int
-        Samples per trajectory.
+    n_points : tuple of int
+        Points of each trajectory.
+    home_duration : tuple of float
+        Duration of each trajectory's home segment, s (0: omitted).
+    duration : tuple of float
+        Duration of each whole trajectory, s.
+    usage : dict of str to float
+        Largest usage of each limit kind (``position``, ``velocity``,
+        ``acceleration``, ``jerk``) over every trajectory, joint and point
+        (1 = at the limit; positions: ``|q - c| / h`` of the range's centre
+        ``c`` and half width ``h``).
     violations : tuple of str
-        Limit violations exported anyway (``force``), ``"NAME: ..."``.
+        Limit violations exported anyway (``ignore_limits``), ``"NAME: ..."``.
     """
 
     out_dir: Path
     files: tuple[Path, ...]
     names: tuple[str, ...]
-    n_points: int
+    n_points: tuple[int, ...]
+    home_duration: tuple[float, ...]
+    duration: tuple[float, ...]
+    usage: dict[str, float]
     violations: tuple[str, ...]
 
 
-def ros_joint_trajectory(traj: JointTrajectory, frame_id: str = "world") -> dict[str, Any]:
-    """``traj`` as a ROS 2 ``trajectory_msgs/msg/JointTrajectory`` (a JSON-able dict)."""
+def ros_joint_trajectory(traj: JointTrajectory, frame_id: str = "world",
+                         arm: int | None = None) -> dict[str, Any]:
+    """``traj`` as a ROS 2 ``trajectory_msgs/msg/JointTrajectory`` (a JSON-able dict).
+
+    ``arm``: only that arm's 7 joints (default all, arm-major).
+    """
     N = traj.time.size
-    pos = traj.positions.reshape(N, -1)
-    vel = traj.velocities.reshape(N, -1)
-    acc = traj.accelerations.reshape(N, -1)
+    cols = slice(None) if arm is None else slice(7 * arm, 7 * arm + 7)
+    pos = traj.positions.reshape(N, -1)[:, cols]
+    vel = traj.velocities.reshape(N, -1)[:, cols]
+    acc = traj.accelerations.reshape(N, -1)[:, cols]
     points = []
     for i in range(N):
         sec, nanosec = divmod(int(round(float(traj.time[i]) * 1e9)), 10**9)
@@ -93,7 +182,50 @@ def ros_joint_trajectory(traj: JointTrajectory, frame_id: str = "world") -> dict
                        "accelerations": acc[i].tolist(), "effort": [],
                        "time_from_start": {"sec": sec, "nanosec": nanosec}})
     return {"header": {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": frame_id},
-            "joint_names": list(traj.joint_names), "points": points}
+            "joint_names": list(traj.joint_names[cols]), "points": points}
+
+
+def parse_home(home: str | ArrayLike | None, q_init: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The home posture of every arm, (A, 7) rad.
+
+    Parameters
+    ----------
+    home : None, "ready", str or array_like
+        None: ``q_init`` (the rig's start posture); ``"ready"``: :data:`READY`
+        for every arm; 7 numbers (every arm) or ``7 A`` numbers (arm-major),
+        as an array or a string separated by commas, semicolons or spaces.
+    q_init : ndarray, shape (A, 7)
+
+    Raises
+    ------
+    ConfigError
+        Not ``ready`` and not 7 or ``7 A`` finite numbers.
+    """
+    A = q_init.shape[0]
+    if home is None:
+        return np.array(q_init, dtype=float)
+    if isinstance(home, str):
+        text = home.strip()
+        if text.lower() == "ready":
+            return np.tile(READY, (A, 1))
+        try:
+            values = [float(x) for x in re.split(r"[,;\s]+", text) if x]
+        except ValueError:
+            raise ConfigError(f"--home must be 'ready' or 7 (or {7 * A}, one posture per arm) "
+                              f"comma-separated numbers in rad, got {home!r}") from None
+        arr = np.array(values)
+    else:
+        try:
+            arr = np.array(home, dtype=float)
+        except (TypeError, ValueError):
+            raise ConfigError(f"home must be 'ready' or 7 or {7 * A} numbers, got {home!r}") from None
+    if arr.size not in (7, 7 * A) or not np.all(np.isfinite(arr)):
+        raise ConfigError(f"home must be 'ready' or 7 (or {7 * A}, one posture per arm) finite "
+                          f"numbers in rad, got {home!r}")
+    return np.tile(arr.reshape(7), (A, 1)) if arr.size == 7 else arr.reshape(A, 7)
+
+
+# ------------------------------------------------------------------------ files
 
 
 def _csv(header: Sequence[str], columns: Sequence[NDArray[np.float64]]) -> str:
@@ -108,10 +240,11 @@ def _csv(header: Sequence[str], columns: Sequence[NDArray[np.float64]]) -> str:
 def _joint_csv(traj: JointTrajectory) -> str:
     N = traj.time.size
     names = traj.joint_names
-    header = ["time", *(f"{j}_pos" for j in names), *(f"{j}_vel" for j in names),
+    header = ["time", "skill_time", *(f"{j}_pos" for j in names), *(f"{j}_vel" for j in names),
               *(f"{j}_acc" for j in names)]
-    return _csv(header, [traj.time, traj.positions.reshape(N, -1), traj.velocities.reshape(N, -1),
-                         traj.accelerations.reshape(N, -1)])
+    skill_time = traj.skill_time if traj.skill_time is not None else traj.time
+    return _csv(header, [traj.time, skill_time, traj.positions.reshape(N, -1),
+                         traj.velocities.reshape(N, -1), traj.accelerations.reshape(N, -1)])
 
 
 def _tcp_csv(traj: JointTrajectory) -> str:
@@ -122,16 +255,142 @@ def _tcp_csv(traj: JointTrajectory) -> str:
     return _csv(csv_columns(A), [traj.time, poses])
 
 
-def _problems(name: str, traj: JointTrajectory) -> list[str]:
-    found: list[Violation | str] = list(limit_violations(traj))
-    if traj.ik_pos_error > IK_TOL_M or traj.ik_rot_error > IK_TOL_RAD:
-        found.append(f"the IK misses a TCP pose by {traj.ik_pos_error:.3g} m, "
-                     f"{traj.ik_rot_error:.3g} rad (tolerance {IK_TOL_M:g} m, {IK_TOL_RAD:g} rad)")
-    return [f"{name}: {v}" for v in found]
+def _task_file_bytes(task: str) -> bytes:
+    """Bytes of a task file or of the built-in task called ``task``."""
+    from importlib import resources
+
+    p = Path(task)
+    if p.suffix == ".toml" or p.is_file():
+        return p.read_bytes()
+    return resources.files("dereps.tasks").joinpath(f"{task}.toml").read_bytes()
+
+
+# ------------------------------------------------------------------------ limits
+
+
+def _usage(traj: JointTrajectory) -> dict[str, tuple[float, int, int]]:
+    """Largest usage per kind: ``(usage, point, joint column)``."""
+    lim = traj.limits
+    N = traj.time.size
+    A = traj.positions.shape[1]
+    out: dict[str, tuple[float, int, int]] = {}
+    for kind, x in zip(KINDS, (traj.positions, traj.velocities, traj.accelerations, traj.jerks),
+                       strict=True):
+        if x is None:
+            continue
+        x = x.reshape(N, -1)
+        if kind == "position":
+            c = np.tile(0.5 * (lim.q_min + lim.q_max), A)
+            h = np.tile(0.5 * (lim.q_max - lim.q_min), A)
+            u = np.abs(x - c) / h
+        else:
+            u = np.abs(x) / np.tile(lim.array(kind), A)
+        i, j = np.unravel_index(int(np.argmax(u)), u.shape)
+        out[kind] = (float(u[i, j]), int(i), int(j))
+    return out
+
+
+# ------------------------------------------------------------------------ gripper
+
+
+def _grasp_width(rig: Any, scene: Any, grasp: Any, q_grasp: NDArray[np.float64]) -> float | None:
+    """The object's size across the fingers at the grasp (m), or None if unknown.
+
+    The line through the grasp point along the fingers' closing axis (the
+    TCP frame's y axis) at the arm's posture ``q_grasp`` (A, 7), with the
+    object at its initial pose, cut by the object's boxes: the extent of
+    the cut.  None when the line misses every box or the extent exceeds the
+    gripper's opening.
+    """
+    from dereps.rotations import quat_to_matrix
+
+    objs = {o.name: o for o in scene.objects}
+    obj = objs.get(grasp.obj)
+    if obj is None or not obj.boxes:
+        return None
+    _, tcp_quat = rig.fk(q_grasp)
+    axis_w = quat_to_matrix(tcp_quat[int(grasp.arm)])[:, 1]
+    a = quat_to_matrix(np.asarray(obj.quat, float)).T @ axis_w  # in the object's frame
+    c = np.asarray(grasp.point, dtype=float)
+    lo, hi = np.inf, -np.inf
+    for centre, half in obj.boxes:
+        b, h = np.asarray(centre, float), np.asarray(half, float)
+        t0, t1 = -np.inf, np.inf
+        for k in range(3):  # slab method
+            if abs(a[k]) < 1e-12:
+                if abs(c[k] - b[k]) > h[k]:
+                    t0, t1 = np.inf, -np.inf
+                    break
+                continue
+            e0, e1 = sorted(((b[k] - h[k] - c[k]) / a[k], (b[k] + h[k] - c[k]) / a[k]))
+            t0, t1 = max(t0, e0), min(t1, e1)
+        if t0 <= t1:
+            lo, hi = min(lo, t0), max(hi, t1)
+    if not hi >= lo:
+        return None
+    width = float(hi - lo)
+    return width if width <= GRIPPER_OPEN_WIDTH else None
+
+
+def _gripper_timeline(name: str, rig: Any, scene: Any, warp: RestWarp, home_s: float,
+                      spline: Any) -> dict[str, Any]:
+    """The gripper goals of every arm (``NAME_gripper.json``)."""
+    first: dict[int, Any] = {}
+    for g in scene.grasps:  # an arm's gripper closes at its earliest grasp (as the backends)
+        if int(g.arm) not in first or g.time < first[int(g.arm)].time:
+            first[int(g.arm)] = g
+    arms: dict[str, Any] = {}
+    for a, arm_name in enumerate(rig.arm_names):
+        events: list[dict[str, Any]] = [{"time_from_start": 0.0, "action": "move",
+                                         "width": GRIPPER_OPEN_WIDTH, "speed": GRIPPER_SPEED}]
+        g = first.get(a)
+        if g is not None:
+            t = home_s + float(warp.inverse(np.array([g.time]))[0])
+            width = _grasp_width(rig, scene, g, spline(float(g.time)))
+            eps = ({"inner": GRASP_EPSILON, "outer": GRASP_EPSILON} if width is not None
+                   else {"inner": GRASP_EPSILON, "outer": GRIPPER_OPEN_WIDTH})
+            events.append({"time_from_start": t, "action": "grasp",
+                           "width": 0.0 if width is None else width, "speed": GRIPPER_SPEED,
+                           "force": GRASP_FORCE, "epsilon": eps, "object": g.obj,
+                           "skill_time": float(g.time)})
+        arms[arm_name] = {"events": events}
+    return {"trajectory": name, "clock": f"time_from_start of {name}.json, s",
+            "actions": {"move": "franka_msgs/action/Move", "grasp": "franka_msgs/action/Grasp"},
+            "arms": arms}
+
+
+# ------------------------------------------------------------------------ export
+
+
+def _check_number(name: str, v: Any, lo: float, hi: float, lo_open: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
+            or not np.isfinite(v) or not (lo < v <= hi if lo_open else lo <= v <= hi):
+        interval = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
+        raise ConfigError(f"{name} must be a number in {interval}, got {v!r}")
+    return float(v)
+
+
+def _previous_files(out: Path) -> list[Path]:
+    """The files a previous export in ``out`` listed in its ``export.json`` (existing ones)."""
+    try:
+        listed = json.loads((out / "export.json").read_text(encoding="utf-8")).get("files", [])
+    except (OSError, ValueError, AttributeError):
+        return []
+    found = []
+    for name in listed if isinstance(listed, list) else []:
+        # only plain names inside ``out``: a manifest never reaches elsewhere
+        if isinstance(name, str) and name and Path(name).name == name and name not in (".", ".."):
+            p = out / name
+            if p.is_file() and not p.is_symlink():
+                found.append(p)
+    return found
 
 
 def export_run(run_dir: str | Path, out_dir: str | Path, *, rate: float = DEFAULT_RATE,
-               samples: int = 0, seed: int = 0, force: bool = False) -> ExportResult:
+               samples: int = 0, seed: int = 0,
+               joint_names: str | Mapping[str, Sequence[str]] = "franka_ros2",
+               home: str | ArrayLike | None = None, rest_ramp: float = DEFAULT_REST_RAMP,
+               overwrite: bool = False, ignore_limits: bool = False) -> ExportResult:
     """Write the joint trajectories of a run's learned skill (see the module docstring).
 
     Parameters
@@ -139,7 +398,7 @@ def export_run(run_dir: str | Path, out_dir: str | Path, *, rate: float = DEFAUL
     run_dir : path
         A finished run directory (``dereps learn`` or :func:`dereps.learn.learn`).
     out_dir : path
-        Created if missing; must hold no other files unless ``force``.
+        Created if missing; must hold no other files unless ``overwrite``.
     rate : float
         Samples per second, Hz, in (0, 10000].
     samples : int
@@ -147,68 +406,207 @@ def export_run(run_dir: str | Path, out_dir: str | Path, *, rate: float = DEFAUL
         the mean (>= 0), drawn from ``numpy.random.default_rng(seed)``.
     seed : int
         Seed of those draws (>= 0).
-    force : bool
-        Export trajectories that violate the joint limits (they are listed
-        in ``export.json``), and write into a directory that holds files.
+    joint_names : str or mapping
+        Built-in template (``franka_ros2``, ``panda``), custom template
+        (``{arm}``, ``{i}``, ``{j}``, ``{prefix}``) or arm name -> 7 names
+        (:func:`dereps.robots.joint_trajectory.joint_names`).
+    home : None, "ready", str or array_like
+        Home posture the trajectory starts from (:func:`parse_home`;
+        default the rig's start posture ``rig.q_init``).
+    rest_ramp : float
+        Rest ramp of the time warp at each end, s, in ``[0, duration]``
+        (0: no warp, the skill starts and ends moving).
+    overwrite : bool
+        Write into a directory that holds files: the files a previous export
+        listed in its ``export.json`` are removed first, others are kept
+        (those of the same names replaced).
+    ignore_limits : bool
+        Export trajectories that violate the joint limits or miss a pose
+        (they are listed in ``export.json``).
 
     Raises
     ------
     JointLimitError
-        A trajectory leaves the joint position, velocity or acceleration
-        limits, or the IK misses one of its poses (without ``force``).
+        A trajectory leaves the joint limits, or the IK misses one of its
+        poses (without ``ignore_limits``); nothing is written.
     OutputDirError
-        ``out_dir`` is a file, or holds files (without ``force``).
+        ``out_dir`` is a file, or holds files (without ``overwrite``).
     ConfigError
-        Bad ``rate``, ``samples`` or ``seed``.
+        Bad ``rate``, ``samples``, ``seed``, ``joint_names``, ``home`` or ``rest_ramp``.
     CheckpointError
         ``run_dir`` is not a finished run.
     """
-    from dereps.checkpoint import atomic_write_text
+    from scipy.interpolate import CubicSpline
+
+    from dereps.atomic import atomic_write_bytes, atomic_write_text
     from dereps.run import load_run
     from dereps.search import Gaussian
+    from dereps.tasks.spec import task_digest
 
     for name, v in (("samples", samples), ("seed", seed)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
             raise ConfigError(f"{name} must be an integer >= 0, got {v!r}")
-    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not (0 < rate <= 10000):
-        raise ConfigError(f"rate must be a number in (0, 10000] Hz, got {rate!r}")
+    rate = _check_number("rate (Hz)", rate, 0.0, 10000.0, lo_open=True)
+    rest_ramp = _check_number("rest_ramp (s)", rest_ramp, 0.0, np.inf)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise OutputDirError(f"export directory {out} exists and is not a directory")
-    if out.is_dir() and any(not p.name.startswith(".") for p in out.iterdir()) and not force:
-        raise OutputDirError(f"export directory {out} already holds files; pass --force to "
-                             "overwrite them")
-    run = load_run(run_dir, backend="kinematic")  # only the rig and the ProMP are used
+    if out.is_dir() and any(not p.name.startswith(".") for p in out.iterdir()) and not overwrite:
+        raise OutputDirError(f"export directory {out} already holds files; pass --overwrite to "
+                             "replace a previous export there")
+    run = load_run(run_dir, backend="kinematic")  # the rig, the task and the ProMP
+    skill = run.skill
+    task = skill.task
+    rig = skill.backend.rig
+    names_all = _joint_names(tuple(rig.arm_names), joint_names)
+    warp = RestWarp(task.duration, rest_ramp)
+    home_q = parse_home(home, rig.q_init)
+    lim: JointLimits = rig.limits
     W = [run.mean]
     if samples:
         W += list(Gaussian(run.mean, run.cov).sample(np.random.default_rng(int(seed)), int(samples)))
+    W_arr = np.array(W)
     names = ["mean", *(f"sample_{i:03d}" for i in range(int(samples)))]
-    t = uniform_times(run.skill.task.duration, float(rate))
-    pos, quat = skill_poses(run.skill, np.array(W), t)
-    rig = run.skill.backend.rig
-    trajs = [joint_trajectory(rig, t, pos[k], quat[k]) for k in range(len(W))]
-    problems = [p for name, tr in zip(names, trajs, strict=True) for p in _problems(name, tr)]
-    if problems and not force:
+
+    # 1. the skill's joints q(s) on a grid of skill times
+    problems: list[str] = []
+    floating_mujoco = rig.floating is not None and run.config.backend == "mujoco"
+    if floating_mujoco:
+        source = ("the MuJoCo backend's joint command (MujocoBackend.joint_command, leading the "
+                  "base's reaction) on the task's grid")
+        mj = load_run(run_dir).skill.backend
+        try:
+            q_grid, ik_err, failed, failure = mj.joint_command(skill.command(W_arr))
+        finally:
+            mj.close()
+        s_grid = np.asarray(task.time, dtype=float)
+        ik_pos = [float(e) for e in ik_err]
+        ik_rot = [0.0] * len(W)  # the backend's IK reports failures (below), not residuals
+        for k in np.flatnonzero(failed):
+            problems.append(f"{names[k]}: {failure[k]}")
+    else:
+        source = "the backends' IK (Rig.ik_trajectory) of the skill's command on the task's grid"
+        s_grid = np.asarray(task.time, dtype=float)
+        cmd = skill.command(W_arr)
+        ik = rig.ik_trajectory(cmd.pos, cmd.quat)
+        q_grid = np.asarray(ik.q, dtype=float)
+        perr = np.asarray(ik.pos_error, float).reshape(len(W), -1)
+        rerr = np.asarray(ik.rot_error, float).reshape(len(W), -1)
+        ik_pos = [float(np.max(e)) for e in perr]
+        ik_rot = [float(np.max(e)) for e in rerr]
+        for k in range(len(W)):
+            if not (ik_pos[k] <= IK_TOL_M and ik_rot[k] <= IK_TOL_RAD):
+                problems.append(f"{names[k]}: the IK misses a TCP pose by {ik_pos[k]:.3g} m, "
+                                f"{ik_rot[k]:.3g} rad (tolerance {IK_TOL_M:g} m, {IK_TOL_RAD:g} rad)")
+
+    t_skill = uniform_times(warp.total, rate)
+    s, s1, s2, s3 = warp(t_skill)
+    s_col = [x[:, None, None] for x in (s1, s2, s3)]
+    trajs: list[JointTrajectory] = []
+    timelines: list[dict[str, Any]] = []
+    homes: list[float] = []
+    usages: list[dict[str, tuple[float, int, int]]] = []
+    for k, name in enumerate(names):
+        spl = CubicSpline(s_grid, q_grid[k], axis=0, bc_type="not-a-knot")
+        # 2. the skill on the warped clock: exact derivatives by the chain rule
+        Q = [spl(s, n) for n in range(4)]
+        v1, v2, v3 = s_col
+        pos_j = Q[0]
+        vel_j = Q[1] * v1 + 0.0
+        acc_j = Q[2] * v1**2 + Q[1] * v2 + 0.0
+        jerk_j = Q[3] * v1**3 + 3 * Q[2] * v1 * v2 + Q[1] * v3 + 0.0
+        # 3. the home segment, if the home posture is not the skill's first
+        q_start = pos_j[0]
+        if np.max(np.abs(q_start - home_q)) <= _SAME_POSTURE:
+            n_home = 0
+        else:
+            n_home = max(1, math.ceil(min_jerk_duration(home_q, q_start, lim, HOME_MARGIN) * rate
+                                      - 1e-9))
+        T_home = n_home / rate
+        if n_home:
+            th = np.arange(n_home) / rate
+            hq, hv, ha, hj = min_jerk_segment(home_q, q_start, T_home, th)
+            pos_j = np.concatenate([hq, pos_j])
+            vel_j = np.concatenate([hv, vel_j])
+            acc_j = np.concatenate([ha, acc_j])
+            jerk_j = np.concatenate([hj, jerk_j])
+        time = np.concatenate([np.arange(n_home) / rate, T_home + t_skill])
+        skill_time = np.concatenate([np.zeros(n_home), s])
+        tcp_pos, tcp_quat = rig.fk(pos_j)
+        tr = JointTrajectory(time=time, positions=pos_j, velocities=vel_j, accelerations=acc_j,
+                             tcp_pos=tcp_pos, tcp_quat=tcp_quat, arm_names=tuple(rig.arm_names),
+                             ik_pos_error=ik_pos[k], ik_rot_error=ik_rot[k], jerks=jerk_j,
+                             skill_time=skill_time, names=names_all, limits=lim)
+        # 4. within the limits
+        problems += [f"{name}: {v}" for v in limit_violations(tr)]
+        trajs.append(tr)
+        homes.append(T_home)
+        usages.append(_usage(tr))
+        timelines.append(_gripper_timeline(name, rig, task.scene, warp, T_home, spl))
+    if problems and not ignore_limits:
         shown = "; ".join(problems[:10])
         more = "" if len(problems) <= 10 else f" (+{len(problems) - 10} more)"
         raise JointLimitError(
             f"the skill of {run_dir} cannot be run as exported: {shown}{more}; nothing was "
-            "written (a longer task duration slows the skill down; --force exports it anyway)"
+            f"written (a longer task duration slows the skill down; --ignore-limits exports it "
+            "anyway)"
         )
-    files = []
-    for name, tr in zip(names, trajs, strict=True):
-        files.append(atomic_write_text(out / f"{name}.csv", _joint_csv(tr)))
+
+    usage_max: dict[str, Any] = {}
+    for kind in KINDS:
+        best = max(((u[kind], n, tr) for u, n, tr in zip(usages, names, trajs, strict=True)
+                    if kind in u), key=lambda x: x[0][0])
+        (u, i, j), n, tr = best
+        x = {"position": tr.positions, "velocity": tr.velocities, "acceleration": tr.accelerations,
+             "jerk": tr.jerks}[kind]
+        usage_max[kind] = {"usage": u, "trajectory": n, "joint": names_all[j],
+                           "time_s": float(tr.time[i]),
+                           "value": float(np.asarray(x).reshape(tr.time.size, -1)[i, j])}
+
+    # write: a previous export's files go first (only those it listed)
+    if overwrite and out.is_dir():
+        for p in _previous_files(out):
+            p.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    files: list[Path] = []
+    for name, tr, tl in zip(names, trajs, timelines, strict=True):
         files.append(atomic_write_text(out / f"{name}.json", json.dumps(ros_joint_trajectory(tr)) + "\n"))
+        for a, arm_name in enumerate(rig.arm_names):
+            files.append(atomic_write_text(out / f"{name}_{arm_name}.json",
+                                           json.dumps(ros_joint_trajectory(tr, arm=a)) + "\n"))
+        files.append(atomic_write_text(out / f"{name}.csv", _joint_csv(tr)))
         files.append(atomic_write_text(out / f"{name}_tcp.csv", _tcp_csv(tr)))
+        files.append(atomic_write_text(out / f"{name}_gripper.json", json.dumps(tl, indent=1) + "\n"))
+    task_bytes = _task_file_bytes(run.config.task)
+    files.append(atomic_write_bytes(out / "task.toml", task_bytes))
+    base_pos, base_quat = rig.arm_base_world()
     manifest = {
-        "run_dir": str(run_dir), "task": run.skill.task.name, "method": run.summary.get("method"),
-        "rate_hz": float(rate), "duration_s": float(t[-1]), "n_points": int(t.size),
+        "run_dir": str(run_dir), "task": task.name, "task_source": str(run.config.task),
+        "task_file": "task.toml", "task_sha256": hashlib.sha256(task_bytes).hexdigest(),
+        "task_digest_matches": task_digest(run.config.task) == hashlib.sha256(task_bytes).hexdigest(),
+        "method": run.summary.get("method"), "backend": run.config.backend,
+        "joint_source": source, "rate_hz": rate,
         "trajectories": names, "samples_seed": int(seed) if samples else None,
-        "joint_names": list(trajs[0].joint_names),
-        "ik_pos_error_max_m": max(tr.ik_pos_error for tr in trajs),
-        "ik_rot_error_max_rad": max(tr.ik_rot_error for tr in trajs),
-        "limits": "Panda joint position, velocity and acceleration (dereps.robots.panda)",
+        "skill_duration_s": float(task.duration), "rest_ramp_s": rest_ramp,
+        "skill_part_duration_s": warp.total,
+        "home": {"posture_rad": {a: home_q[i].tolist() for i, a in enumerate(rig.arm_names)},
+                 "given": home if isinstance(home, str) or home is None else np.asarray(home).tolist(),
+                 "margin": HOME_MARGIN,
+                 "duration_s": dict(zip(names, homes, strict=True))},
+        "duration_s": {n: float(tr.time[-1]) for n, tr in zip(names, trajs, strict=True)},
+        "n_points": {n: int(tr.time.size) for n, tr in zip(names, trajs, strict=True)},
+        "arm_names": list(rig.arm_names),
+        "joint_names": {a: list(names_all[7 * i:7 * i + 7]) for i, a in enumerate(rig.arm_names)},
+        "joint_name_template": joint_names if isinstance(joint_names, str) else None,
+        "arm_base_world": {a: {"pos": base_pos[i].tolist(), "quat": base_quat[i].tolist()}
+                           for i, a in enumerate(rig.arm_names)},
+        "ik_pos_error_max_m": max(ik_pos), "ik_rot_error_max_rad": max(ik_rot),
+        "limits": lim.to_json(), "usage_max": usage_max,
         "violations": problems,
     }
+    files_listed = [p.name for p in files] + ["export.json"]
+    manifest["files"] = files_listed
     files.append(atomic_write_text(out / "export.json", json.dumps(manifest, indent=1) + "\n"))
-    return ExportResult(out, tuple(files), tuple(names), int(t.size), tuple(problems))
+    return ExportResult(out, tuple(files), tuple(names), tuple(int(tr.time.size) for tr in trajs),
+                        tuple(homes), tuple(float(tr.time[-1]) for tr in trajs),
+                        {k: v["usage"] for k, v in usage_max.items()}, tuple(problems))
