@@ -26,13 +26,17 @@ def test_every_example_is_smoke_run_here():
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
 
 
-def test_quickstart_improves_the_reward_of_the_mean():
-    res = _run("quickstart.py", "--updates", "4", "--seed", "1")
-    assert res.returncode == 0, res.stderr
+def test_quickstart_runs_the_default_learner_and_meets_the_thresholds():
+    from dereps.learn import LearnConfig
+
+    cfg = LearnConfig.for_task("assembly", backend="kinematic")
+    res = _run("quickstart.py", "--seed", "0")
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert f"method {cfg.method}: K = {cfg.rollouts}, eps = {cfg.kl_bound:g}" in res.stdout
+    assert "thresholds met after" in res.stdout, res.stdout
     rewards = [float(line.split("reward of the mean")[1].split()[0])
                for line in res.stdout.splitlines() if "reward of the mean" in line]
-    assert len(rewards) >= 2
-    assert max(rewards[1:]) > rewards[0]
+    assert len(rewards) >= 2 and rewards[-1] > rewards[0]
 
 
 def _image_is_a_scene(path: Path) -> None:
@@ -61,11 +65,15 @@ def test_render_space_writes_a_picture(tmp_path):
 
 
 def test_the_grasp_is_learned_in_the_task_shaped_search_space_and_not_without_it():
-    res = _run("grasp_search_space.py", "--updates", "30", "--seed", "0")
-    assert res.returncode == 0, res.stderr
+    from dereps.learn import LearnConfig
+
+    cfg = LearnConfig.for_task("grasp", backend="kinematic")  # the task file's, not the example's
+    res = _run("grasp_search_space.py", "--seed", "0")
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert f"method {cfg.method}: K = {cfg.rollouts}, eps = {cfg.kl_bound:g}" in res.stdout
     assert "thresholds met after" in res.stdout, res.stdout
     plain = _run("grasp_search_space.py", "--updates", "10", "--seed", "0", "--no-space")
-    assert plain.returncode == 0, plain.stderr
+    assert plain.returncode == 1, plain.stderr
     assert "thresholds not met" in plain.stdout, plain.stdout
 
 

@@ -955,9 +955,16 @@ def results_markdown(results: dict[str, Any]) -> str:
         mc = m.get("config") or {k: results.get(k) for k in ("rollouts", "kl_bound", "max_updates")}
         settings = ", ".join("-" if mc.get(k) is None else f"{mc[k]:g}"
                              for k in ("rollouts", "kl_bound", "max_updates"))
+        u_s = f"{u['median']:.0f} ({u['q25']:.0f}-{u['q75']:.0f})"
+        done = [r for r in m.get("runs", ()) if "error" not in r]
+        if done and all(r.get("updates") == 0 for r in done):  # LfD only (promp-condition): no updates
+            spent = int(np.median([r.get("rollouts", 0) for r in done]))
+            ro_s = (f"fails ({spent} rollout{'s' if spent != 1 else ''})" if m["success_rate"] == 0
+                    else f"{spent} where it succeeds")
+            u_s, settings = "- (no updates)", "- (no updates)"
         lines.append(
             f"| {name} | {settings} | {100 * m['success_rate']:.0f} % | {ro_s} "
-            f"| {u['median']:.0f} ({u['q25']:.0f}-{u['q75']:.0f}) | {fm} "
+            f"| {u_s} | {fm} "
             f"| {'-' if sd is None else f'{sd:.4f}'} | {'-' if wall is None else f'{wall:.1f}'} |"
         )
     failed = [(name, r["seed"], r["error"]) for name, m in results["methods"].items()

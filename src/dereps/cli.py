@@ -25,13 +25,34 @@ import typer
 from dereps import __version__
 from dereps.errors import DerepsError, DerepsWarning
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
                   help="Demonstration-enhanced REPS: teach several robot arms a collaborative skill.")
 
 _state = {"debug": False}
 
-#: How ``--help`` shows an option whose default comes from the task file.
+#: How ``--help`` shows an option whose default comes from the task file (bench's options).
 _TASK_DEFAULT = "the task's [learn], else the library's"
+
+
+def _task_default(name: str) -> str:
+    """``--help``'s default of option ``name``: the task's ``[learn]``, the methods' and the library's values.
+
+    The values are the library's own (:data:`~dereps.learn.config.METHOD_DEFAULTS`,
+    the fields of :class:`~dereps.learn.LearnConfig`), so the text cannot drift from them.
+    """
+    from dereps.learn.config import METHOD_DEFAULTS, SWITCHES, LearnConfig
+
+    def text(v: Any) -> str:
+        return ("on" if v else "off") if isinstance(v, bool) else f"{v:g}" if isinstance(v, float) else str(v)
+
+    if name in SWITCHES:
+        return "the method's switch (dereps.learn.METHODS), or the task's [learn]; `dereps config` shows a run's"
+    parts = ["the task's [learn]"]
+    per = [f"{m}: {text(v[name])}" for m, v in METHOD_DEFAULTS.items() if name in v]
+    if per:
+        parts.append(f"the method's ({', '.join(per)})")
+    parts.append(text(LearnConfig.__dataclass_fields__[name].default))
+    return ", else ".join(parts) + "; `dereps config` shows a run's"
 
 
 def _version(value: bool) -> None:
@@ -221,19 +242,19 @@ def learn(
              "dereps.learn.DEFAULT_METHODS); explicit --revisit/--expand/--buffer/--lfd flags "
              "override it.")] = None,
     seed: Annotated[int, typer.Option(help="Seeds every random draw.")] = 0,
-    max_updates: Annotated[int | None, typer.Option(help="Most policy updates (>= 1).", show_default=_TASK_DEFAULT)] = None,
-    rollouts: Annotated[int | None, typer.Option(help="Rollouts K per update (>= 2).", show_default=_TASK_DEFAULT)] = None,
-    kl_bound: Annotated[float | None, typer.Option(help="KL bound epsilon, in (0, log K).", show_default=_TASK_DEFAULT)] = None,
-    n_basis: Annotated[int | None, typer.Option(help="Basis functions per DoF (>= 2).", show_default=_TASK_DEFAULT)] = None,
+    max_updates: Annotated[int | None, typer.Option(help="Most policy updates (>= 1).", show_default=_task_default("max_updates"))] = None,
+    rollouts: Annotated[int | None, typer.Option(help="Rollouts K per update (>= 2).", show_default=_task_default("rollouts"))] = None,
+    kl_bound: Annotated[float | None, typer.Option(help="KL bound epsilon, in (0, log K).", show_default=_task_default("kl_bound"))] = None,
+    n_basis: Annotated[int | None, typer.Option(help="Basis functions per DoF (>= 2).", show_default=_task_default("n_basis"))] = None,
     n_demos: Annotated[int | None, typer.Option(help="Synthetic demonstrations (default: the task's).")] = None,
-    revisit: Annotated[bool | None, typer.Option(help="Revisiting mechanism (Eq. 30).", show_default=_TASK_DEFAULT)] = None,
-    expand: Annotated[bool | None, typer.Option(help="Expanded search (Eq. 31).", show_default=_TASK_DEFAULT)] = None,
-    buffer: Annotated[bool | None, typer.Option(help="Experience buffer (Eq. 32).", show_default=_TASK_DEFAULT)] = None,
-    lfd: Annotated[bool | None, typer.Option(help="Initialise from the demonstrations (else a broad prior).", show_default=_TASK_DEFAULT)] = None,
-    revisit_mode: Annotated[str | None, typer.Option(help="What a rejected update reverts: mean (keeps the contracted covariance) or policy (literal Eq. 30).", show_default=_TASK_DEFAULT)] = None,
-    buffer_decay: Annotated[float | None, typer.Option(help="Per-update decay of the buffer's beta, in (0, 1]; 1 = constant beta (literal Eq. 32).", show_default=_TASK_DEFAULT)] = None,
+    revisit: Annotated[bool | None, typer.Option(help="Revisiting mechanism (Eq. 30).", show_default=_task_default("revisit"))] = None,
+    expand: Annotated[bool | None, typer.Option(help="Expanded search (Eq. 31).", show_default=_task_default("expand"))] = None,
+    buffer: Annotated[bool | None, typer.Option(help="Experience buffer (Eq. 32).", show_default=_task_default("buffer"))] = None,
+    lfd: Annotated[bool | None, typer.Option(help="Initialise from the demonstrations (else a broad prior).", show_default=_task_default("lfd"))] = None,
+    revisit_mode: Annotated[str | None, typer.Option(help="What a rejected update reverts: mean (keeps the contracted covariance) or policy (literal Eq. 30).", show_default=_task_default("revisit_mode"))] = None,
+    buffer_decay: Annotated[float | None, typer.Option(help="Per-update decay of the buffer's beta, in (0, 1]; 1 = constant beta (literal Eq. 32).", show_default=_task_default("buffer_decay"))] = None,
     threads: Annotated[int | None, typer.Option(help="MuJoCo physics threads (default: all cores); changes speed, not numbers.")] = None,
-    stop_at_threshold: Annotated[bool | None, typer.Option(help="Stop when the mean meets the thresholds.", show_default=_TASK_DEFAULT)] = None,
+    stop_at_threshold: Annotated[bool | None, typer.Option(help="Stop when the mean meets the thresholds.", show_default=_task_default("stop_at_threshold"))] = None,
     out: Annotated[Path, typer.Option(help="Run directory.")] = Path("runs/learn"),
     resume: Annotated[bool, typer.Option(help="Continue the run in --out.")] = False,
     force: Annotated[bool, typer.Option(help="Overwrite a previous run in --out.")] = False,
@@ -241,7 +262,11 @@ def learn(
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress (a bar on a terminal, else one line per update on stderr).")] = False,
     set_: Annotated[list[str] | None, typer.Option("--set", help=_SET_HELP)] = None,
 ) -> None:
-    """Learn a skill from demonstrations and improve it (the task's method: see `dereps tasks`)."""
+    """Learn a skill from demonstrations and improve it (the task's method: see `dereps tasks`).
+
+    `dereps config` with the same --task, --method, --backend and --set prints
+    every option this run uses and where each came from, without running it.
+    """
     from dereps.learn import LearnConfig
     from dereps.learn import learn as run
 
@@ -274,18 +299,40 @@ def learn(
             raise typer.Exit(code) from None
         except (DerepsError, OSError) as exc:
             _fail(exc)
-    status = "reached the threshold" if res.updates_to_threshold is not None else "did not reach the threshold"
-    typer.echo(f"{res.task} on {res.backend}: {status} "
-               f"(updates to threshold: {res.updates_to_threshold}, updates: {res.updates}, "
-               f"rollouts: {res.rollouts}, {res.wall_s:.1f} s)")
-    for k, v in res.metrics.items():
-        typer.echo(f"  {k:32s} {v:.3e}")
+    from dereps.tasks.spec import load_task
+
+    thresholds = dict(load_task(cfg.task).thresholds)
+    _report(res, thresholds)
     if res.joint_limits:
         from dereps.robots.joint_limits import describe_usage
 
         worst = max(res.joint_limits, key=lambda e: float(e["usage"]))
         typer.echo(f"  closest to a joint limit: {describe_usage(worst)}")
     typer.echo(f"results in {out}/ (summary.json, history.csv, policy.npz, figures/)")
+
+
+def _report(res: Any, thresholds: dict[str, float]) -> None:
+    """The final report of ``dereps learn``: each thresholded metric with its threshold, met or not.
+
+    A metric meets its threshold when ``value <= threshold``; the metrics
+    without one follow, for information.
+    """
+    first = res.updates_to_threshold
+    status = "meets the task's thresholds" if res.success else "does not meet the task's thresholds"
+    when = (f"first met at update {first}" if first is not None
+            else "never met" if not res.success else "")
+    typer.echo(f"{res.task} on {res.backend}, method {res.method}: {status} ({when + ', ' if when else ''}"
+               f"updates: {res.updates}, rollouts: {res.rollouts}, {res.wall_s:.1f} s)")
+    typer.echo(f"  {'thresholded metric':32s} {'value':>10s} {'threshold':>10s}  met")
+    for k, limit in thresholds.items():
+        if k in res.metrics:
+            v = res.metrics[k]
+            typer.echo(f"  {k:32s} {v:10.3e} {limit:10.3e}  {'yes' if v <= limit else 'NO'}")
+    rest = [k for k in res.metrics if k not in thresholds]
+    if rest:
+        typer.echo("  not thresholded (for information):")
+        for k in rest:
+            typer.echo(f"  {k:32s} {res.metrics[k]:10.3e}")
 
 
 @app.command()
@@ -296,11 +343,15 @@ def demos(
     n: Annotated[int | None, typer.Option(help="Number of demonstrations (default: the task's).")] = None,
     seed: Annotated[int, typer.Option(help="Seed of the demonstrator.")] = 0,
 ) -> None:
-    """Write synthetic demonstrations of a task."""
+    """Write synthetic demonstrations of a task.
+
+    The task's [demonstrator] key poses, or, for an assembly file without the
+    table, key poses derived from its grip and dock targets (dereps.demos.derived).
+    """
     import numpy as np
 
+    from dereps.demos.derived import demonstrator_for
     from dereps.demos.io import save_demonstrations
-    from dereps.skill import synthesize_demos
     from dereps.tasks.spec import load_task
 
     try:
@@ -313,11 +364,14 @@ def demos(
 
             raise ConfigError(f"--seed must be >= 0, got {seed}")
         spec = load_task(task)
-        ds = synthesize_demos(spec, np.random.default_rng(seed), n)
+        demonstrator, derived = demonstrator_for(spec)
+        ds = demonstrator.demonstrate(np.random.default_rng(seed), n)
         path = save_demonstrations(ds, out, format)
     except (DerepsError, OSError) as exc:
         _fail(exc)
-    typer.echo(f"wrote {len(ds)} demonstrations of {spec.name} to {path}")
+    how = ("key poses derived from its grip and dock targets (no [demonstrator] table; "
+           "start orientation held)" if derived else "its [demonstrator] key poses")
+    typer.echo(f"wrote {len(ds)} demonstrations of {spec.name} to {path} ({how})")
 
 
 @app.command()
@@ -460,6 +514,47 @@ def bench(
                     f"in {out}/results.md. Run the same command again to retry them.",
                     err=True, fg="red")
         raise typer.Exit(1)
+
+
+@app.command()
+def config(
+    task: Annotated[str | None, typer.Option(help="Built-in task (see `dereps tasks`) or a TOML task file.", show_default="the library's, assembly")] = None,
+    method: Annotated[str | None, typer.Option(help="A method of `dereps learn --method`.", show_default="the task's [learn] method, else the kind's (dereps.learn.DEFAULT_METHODS)")] = None,
+    backend: Annotated[str | None, typer.Option(help="mujoco or kinematic.", show_default="the library's, mujoco")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed of the run.", show_default="the library's, 0")] = None,
+    demos: Annotated[Path | None, typer.Option(help="Demonstrations of the run; default: synthetic.")] = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="An option of the run, KEY=VALUE (repeatable): the keys of a task file's [learn] table (dereps.tasks.spec.LEARN_KEYS), e.g. rollouts=60.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print a JSON object instead of a table.")] = False,
+) -> None:
+    """Print every option a `dereps learn` run would use and where each came from.
+
+    The sources, lowest first: library default, method (dereps.learn.METHODS
+    switches, METHOD_DEFAULTS), task [learn], [learn.METHOD],
+    [learn.METHOD.BACKEND], --method's switches, command line.  Nothing runs.
+    """
+    import dataclasses
+    import json
+
+    from dereps.config_sources import LIBRARY, explain_config
+    from dereps.learn import LearnConfig
+
+    try:
+        given = _parse_set(set_)
+        given.update(backend=backend, seed=seed, demos=str(demos) if demos else None)
+        ex = explain_config(task or LearnConfig.task, method=method, **given)
+        if task is None:
+            ex = dataclasses.replace(ex, sources={**ex.sources, "task": LIBRARY})
+    except (DerepsError, OSError) as exc:
+        _fail(exc)
+    if as_json:
+        typer.echo(json.dumps({"method": ex.method, "method_source": ex.method_source,
+                               "options": {k: {"value": v, "source": src} for k, v, src in ex.rows()}},
+                              indent=2))
+        return
+    typer.echo(f"method {ex.method} ({ex.method_source})")
+    typer.echo(f"{'option':22s} {'value':>16s}  from")
+    for k, v, src in ex.rows():
+        typer.echo(f"{k:22s} {_printable(str(v)):>16s}  {src}")
 
 
 @app.command()
