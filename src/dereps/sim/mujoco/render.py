@@ -19,11 +19,15 @@ save_png
 save_video
     Render one sample of a rollout as GIF (or MP4 when imageio-ffmpeg is
     installed and the path ends in ``.mp4``).
+render_closeup
+    A close-up of the task's objects in a rollout, the arms translucent
+    (:func:`closeup_camera`, :func:`translucent_arms`).
 """
 
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +40,8 @@ from dereps.errors import BackendError, InvalidInputError, UnknownNameError
 from dereps.sim.mujoco.scene import FINGER_OPEN, SceneLayout, official_to_asset
 from dereps.sim.rollout import Rollout
 
-__all__ = ["Renderer", "render_frame", "save_png", "save_video", "qpos_from_rollout"]
+__all__ = ["Renderer", "render_frame", "save_png", "save_video", "qpos_from_rollout",
+           "closeup_camera", "translucent_arms", "render_closeup"]
 
 _GL_ERRORS: list[str] = []
 
@@ -290,6 +295,133 @@ def render_frame(
         return renderer.render(data, camera)
     with Renderer(model, width, height) as r:
         return r.render(data, camera)
+
+
+def closeup_camera(centres: Any, radii: Any = 0.0, *, fovy: float = 45.0, margin: float = 1.6,
+                   min_distance: float = 0.15, azimuth: float = 150.0,
+                   elevation: float = -20.0) -> dict[str, Any]:
+    """A free camera (:meth:`Renderer.render`) that frames spheres around ``centres``.
+
+    The camera looks at the mean of ``centres`` from the distance at which
+    the smallest sphere about that point holding every sphere
+    (``|centre_i - lookat| + radius_i``) fills ``1 / margin`` of the vertical
+    field of view: ``distance = margin * r / sin(fovy / 2)``, at least
+    ``min_distance``.
+
+    Parameters
+    ----------
+    centres : array_like, shape (N, 3)
+        Points to frame, m, world frame (N >= 1).
+    radii : float or array_like, shape (N,)
+        Their radii, m (>= 0).
+    fovy : float
+        The camera's vertical field of view, degrees (``model.vis.global_.fovy``).
+    margin : float
+        >= 1: room around the spheres.
+    min_distance : float
+        m; keeps the camera outside a tiny object.
+    azimuth, elevation : float
+        View direction, degrees (MuJoCo's convention).
+
+    Returns
+    -------
+    dict
+        ``lookat`` (3,) m, ``distance`` m, ``azimuth``, ``elevation``.
+    """
+    c = np.asarray(centres, dtype=float)
+    if c.ndim != 2 or c.shape[1] != 3 or c.shape[0] < 1 or not np.all(np.isfinite(c)):
+        raise InvalidInputError(f"centres must be finite points of shape (N, 3), N >= 1, got {c.shape}")
+    r = np.broadcast_to(np.asarray(radii, dtype=float), c.shape[:1])
+    if np.any(~np.isfinite(r)) or np.any(r < 0):
+        raise InvalidInputError("radii must be finite and >= 0")
+    if not (0.0 < fovy < 180.0 and margin >= 1.0 and min_distance >= 0.0):
+        raise InvalidInputError(f"need 0 < fovy < 180, margin >= 1 and min_distance >= 0, got "
+                                f"{fovy}, {margin}, {min_distance}")
+    lookat = c.mean(axis=0)
+    reach = float(np.max(np.linalg.norm(c - lookat, axis=1) + r))
+    distance = max(min_distance, margin * reach / np.sin(np.radians(fovy) / 2.0))
+    return {"lookat": lookat, "distance": float(distance), "azimuth": float(azimuth),
+            "elevation": float(elevation)}
+
+
+def translucent_arms(model: mujoco.MjModel, alpha: float = 0.25) -> mujoco.MjModel:
+    """A copy of ``model`` whose arm, hand and finger geoms have opacity ``alpha``.
+
+    The geoms of the bodies named ``arm<i>/...`` (:mod:`dereps.sim.mujoco.scene`
+    prefixes every arm's bodies so) get the colour of their material (or
+    their own) with alpha ``min(alpha, current)``: the parts they hold show
+    through them.  ``model`` is not changed.
+
+    Parameters
+    ----------
+    model : mujoco.MjModel
+    alpha : float
+        Opacity in [0, 1].
+    """
+    import copy
+
+    if not 0.0 <= alpha <= 1.0:
+        raise InvalidInputError(f"alpha must be in [0, 1], got {alpha}")
+    out = copy.deepcopy(model)
+    arm_bodies = {b for b in range(out.nbody) if re.match(r"arm[0-9]+/", out.body(b).name)}
+    for g in range(out.ngeom):
+        if int(out.geom_bodyid[g]) not in arm_bodies:
+            continue
+        mat = int(out.geom_matid[g])
+        rgba = np.array(out.mat_rgba[mat] if mat >= 0 else out.geom_rgba[g], dtype=float)
+        rgba[3] = min(alpha, float(out.geom_rgba[g][3]), rgba[3])
+        out.geom_rgba[g] = rgba  # a non-default geom rgba overrides the material's
+    return out
+
+
+def render_closeup(backend: Any, rollout: Rollout, time: float, *, sample: int = 0,
+                   alpha: float = 0.25, width: int = 640, height: int = 480,
+                   azimuth: float = 150.0, elevation: float = -20.0,
+                   model: mujoco.MjModel | None = None) -> NDArray[np.uint8]:
+    """A close-up of the task's objects at ``time`` (s) of a rollout, the arms translucent.
+
+    The camera (:func:`closeup_camera`) frames every object's geoms (their
+    centres and bounding radii ``geom_rbound``) at the record step closest
+    to ``time``; without objects it frames the TCPs.  The arms are drawn
+    with opacity ``alpha`` (:func:`translucent_arms`), so that a part the
+    grippers hold (a peg in its groove at t2) is seen.
+
+    Parameters
+    ----------
+    backend : MujocoBackend
+    rollout : Rollout
+    time : float
+    sample : int
+    alpha : float
+    width, height : int
+        Image size, px.
+    azimuth, elevation : float
+        View direction, degrees.
+    model : mujoco.MjModel, optional
+        A translucent copy made before (:func:`translucent_arms` of
+        ``backend.render_model``), to render several instants faster.
+
+    Returns
+    -------
+    ndarray of uint8, shape (height, width, 3)
+    """
+    base, layout, q0 = _resolve(backend)
+    if layout is None:
+        raise InvalidInputError("render_closeup needs the backend, not a bare model")
+    m = translucent_arms(base, alpha) if model is None else model
+    data = mujoco.MjData(m)
+    data.qpos[:] = qpos_from_rollout(m, layout, rollout, int(sample), rollout.step_at(float(time)), q0)
+    mujoco.mj_forward(m, data)
+    bodies = set(int(b) for b in np.atleast_1d(layout.object_body))
+    geoms = [g for g in range(m.ngeom) if int(m.geom_bodyid[g]) in bodies]
+    if geoms:
+        centres, radii = data.geom_xpos[geoms], m.geom_rbound[geoms]
+    else:
+        centres, radii = data.site_xpos[np.atleast_1d(layout.tcp_site)], 0.05
+    cam = closeup_camera(centres, radii, fovy=float(m.vis.global_.fovy), azimuth=azimuth,
+                         elevation=elevation)
+    with Renderer(m, width, height) as r:
+        return r.render(data, cam)
 
 
 def save_png(image: NDArray[np.uint8], path: str | os.PathLike) -> Path:
