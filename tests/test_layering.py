@@ -22,6 +22,7 @@ PACKAGE = SRC / "dereps"
 FLOORS: dict[str, int] = {
     "dereps.errors": 0, "dereps.rotations": 0, "dereps.layout": 0, "dereps.deprecation": 0,
     "dereps.atomic": 0, "dereps.lock": 0, "dereps.limits": 0, "dereps.compiled": 0,
+    "dereps.readers": 0,
     "dereps.promp": 1, "dereps.robots": 1, "dereps.demos": 1,
     "dereps.search": 2,
     "dereps.sim": 3,

@@ -47,12 +47,21 @@ from typing import Any
 import numpy as np
 
 from dereps.atomic import atomic_write_text, remove_temporaries
-from dereps.errors import BackendError, ConfigError, DerepsWarning, OutputDirError, UnknownNameError
+from dereps.errors import (
+    BackendError,
+    ConfigError,
+    DerepsError,
+    DerepsWarning,
+    OutputDirError,
+    UnknownNameError,
+)
 from dereps.learn import METHODS, LearnConfig, learn
 from dereps.limits import MAX_SEEDS, check_learning
 from dereps.lock import directory_lock
+from dereps.readers import MAX_JSON_BYTES, open_checked, read_json
 
-__all__ = ["BENCH_METHODS", "BenchConfig", "run_one", "run_bench", "summarise", "aggregate"]
+__all__ = ["BENCH_METHODS", "BenchConfig", "run_one", "run_bench", "summarise", "aggregate",
+           "option_used_by"]
 
 BENCH_METHODS = (*(m for m in METHODS if m != "promp-condition"), "dapg", "promp-condition")
 
@@ -80,7 +89,9 @@ class BenchConfig:
     options : mapping of str to value
         Further options of :class:`~dereps.learn.LearnConfig` for every
         method (``dereps bench --set KEY=VALUE``), e.g. ``gn_cov_rate`` or
-        ``cov_floor``; a method an option does not fit is refused.
+        ``cov_floor``; a method an option does not fit is refused, as is an
+        option none of the methods uses (one some ignore is warned about once:
+        :func:`option_used_by`).
     workers : int or None
         Local worker processes (default: all cores).
     ray : str or None
@@ -140,6 +151,7 @@ class BenchConfig:
                 raise UnknownNameError("method", m, BENCH_METHODS)
         # validates backend, K, epsilon, max_updates and the options for every method
         configs = {m: self.method_config(m) for m in self.methods}
+        self._check_option_users()
         if len(set(self.methods)) != len(self.methods):
             raise ConfigError(f"methods are repeated: {self.methods}")
         if "dapg" in self.methods and self.backend != "kinematic":
@@ -170,11 +182,42 @@ class BenchConfig:
         if self.demos is not None:
             if not isinstance(self.demos, str) or not self.demos:
                 raise ConfigError(f"demos must be a path, got {self.demos!r}")
-            self.demos_sha256()  # readable and valid, before any run starts
+            self._check_demos(task)  # readable, valid and fit for the task, before any run starts
         else:
             from dereps.skill import require_demonstrator
 
             require_demonstrator(task)
+
+    def _check_option_users(self) -> None:
+        """Refuse an option no method of the benchmark uses; warn once if some ignore it."""
+        for k in self.options:
+            users = [m for m in self.methods if option_used_by(k, m)]
+            if not users:
+                valid = [m for m in BENCH_METHODS if option_used_by(k, m)]
+                raise ConfigError(f"--set {k}: none of the methods {', '.join(self.methods)} uses "
+                                  f"it; it is used by: {', '.join(valid)}")
+            ignored = [m for m in self.methods if m not in users]
+            if ignored:
+                warnings.warn(f"--set {k} applies to {', '.join(users)} only; "
+                              f"{', '.join(ignored)} ignore{'s' if len(ignored) == 1 else ''} it",
+                              DerepsWarning, stacklevel=4)
+
+    def _check_demos(self, task: Any) -> None:
+        """Refuse demonstrations that cannot fit ``task`` (as every run would, twice)."""
+        from dereps.demos.io import load_demonstrations
+        from dereps.demos.timing import apply_timing
+        from dereps.errors import DemonstrationError
+
+        demos = load_demonstrations(self.demos)
+        if len(demos) < 2:
+            raise DemonstrationError(f"{self.demos}: at least 2 demonstrations are needed, got "
+                                     f"{len(demos)}; no run was started")
+        if demos[0].n_arms != task.n_arms:
+            raise DemonstrationError(f"{self.demos}: the demonstrations have {demos[0].n_arms} "
+                                     f"arms, task {task.name!r} has {task.n_arms}; no run was "
+                                     "started")
+        apply_timing(tuple(demos), task.timing.timing, task.timing.idle_speed,
+                     task.timing.max_duration_ratio)
 
     def method_config(self, method: str) -> LearnConfig:
         """The :class:`~dereps.learn.LearnConfig` of ``method``'s run with the first seed.
@@ -232,6 +275,35 @@ class BenchConfig:
     def seed_range(self) -> range:
         """The seeds of the benchmark."""
         return range(self.seed_start, self.seed_start + self.seeds)
+
+
+#: Options of a run that only some methods use, by the switch or optimiser that uses them
+#: (the others are used by every method but dapg, which takes none).
+_OPTION_USERS: dict[str, str] = {
+    **dict.fromkeys(("expansion_factor", "expansion_threshold", "expansion_window"), "expand"),
+    **dict.fromkeys(("buffer_mix", "buffer_capacity", "buffer_decay"), "buffer"),
+    "revisit_mode": "revisit", "cov_floor": "reps",
+    **dict.fromkeys(("cmaes_sigma0", "cmaes_diagonal"), "cmaes"),
+    **dict.fromkeys(("prompt_learning_rate", "prompt_sigma0"), "prompt"),
+    **dict.fromkeys(("gn_cov_rate", "gn_reuse", "gn_trim", "gn_trust_region", "gn_weighting",
+                     "gn_sampling", "gn_reference", "gn_tolerance"), "gauss-newton"),
+}
+
+
+def option_used_by(option: str, method: str) -> bool:
+    """Whether ``method`` (of :data:`BENCH_METHODS`) uses ``--set`` option ``option``.
+
+    ``dapg`` uses none (it runs with its released code's defaults); the
+    options of a search mechanism are used by the methods that switch it on,
+    those of an optimiser by the methods that run it.
+    """
+    if method not in METHODS:
+        return False
+    optimizer, revisit, expand, buffer, _ = METHODS[method]
+    user = _OPTION_USERS.get(option)
+    if user is None:
+        return True
+    return {"expand": expand, "buffer": buffer, "revisit": revisit}.get(user, optimizer == user)
 
 
 def run_one(spec: dict[str, Any]) -> dict[str, Any]:
@@ -589,13 +661,14 @@ def _load_record(path: Path, spec: dict[str, Any]) -> dict[str, Any] | None:
     An unreadable or damaged record (one that parses but lacks a key or has
     a key of the wrong type) is reported on stderr and the run is run again.
     """
-    if not path.is_file():
+    if not path.exists() and not path.is_symlink():
         return None
+    _check_regular(path, "run record")
     try:
-        rec = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        sys.stderr.write(f"warning: run file {path} is unreadable ({_describe(exc)}); "
-                         "running it again\n")
+        rec = read_json(path, error=_Unreadable, what="run record")
+    except _Unreadable as exc:
+        why = str(exc).removeprefix(f"{path}: ")
+        sys.stderr.write(f"warning: run file {path} is unreadable ({why}); running it again\n")
         return None
     if isinstance(rec, dict) and "error" in rec and rec.get("spec") == spec:
         return None  # a failure worth retrying
@@ -615,6 +688,23 @@ _RUN_FILE = re.compile(r"seed[0-9]{3,}\.json")
 _RESULT_OPTIONS = ("task_file", "backend", "max_updates", "rollouts", "kl_bound")
 
 
+class _Unreadable(DerepsError):
+    """A bench file that is a regular file but not valid JSON (it is run again)."""
+
+
+def _check_regular(path: Path, what: str) -> None:
+    """Refuse a bench file that is not a regular file (a FIFO would block, a device never end).
+
+    Raises
+    ------
+    OutputDirError
+        ``path`` is a FIFO, a device, a directory, ... or larger than
+        :data:`dereps.readers.MAX_JSON_BYTES`: one line naming it.
+    """
+    with open_checked(path, max_bytes=MAX_JSON_BYTES, error=OutputDirError, what=what):
+        pass
+
+
 def _run_files(out: Path) -> list[Path]:
     """The run records under ``out/runs`` (only dereps' own names)."""
     root = out / "runs"
@@ -629,10 +719,11 @@ def _other_benchmark(out: Path, config: BenchConfig, specs: list[dict[str, Any]]
     bases = {s["method"]: {k: v for k, v in s.items() if k not in ("method", "seed")} for s in specs}
     first = next(iter(bases.values()))
     res_path = out / "results.json"
-    if res_path.exists():
+    if res_path.exists() or res_path.is_symlink():
+        _check_regular(res_path, "benchmark result")
         try:
-            res = json.loads(res_path.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
+            res = read_json(res_path, error=_Unreadable, what="benchmark result")
+        except _Unreadable:
             res = None
         if not isinstance(res, dict) or not all(k in res for k in _RESULT_OPTIONS):
             return f"{res_path} was not written by dereps bench"
@@ -641,9 +732,10 @@ def _other_benchmark(out: Path, config: BenchConfig, specs: list[dict[str, Any]]
         if diff:
             return "results.json: " + ", ".join(f"{k} {res[k]!r}" for k in diff)
     for f in _run_files(out):
+        _check_regular(f, "run record")
         try:
-            rec = json.loads(f.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
+            rec = read_json(f, error=_Unreadable, what="run record")
+        except _Unreadable:
             continue  # damaged: run again
         spec = rec.get("spec") if isinstance(rec, dict) else None
         if not isinstance(spec, dict):
@@ -656,9 +748,27 @@ def _other_benchmark(out: Path, config: BenchConfig, specs: list[dict[str, Any]]
     return None
 
 
+def _not_a_benchmark(out: Path) -> list[str]:
+    """The names a benchmark writes that ``out`` holds without being a benchmark (reads only).
+
+    A directory is a benchmark when it holds run records (``runs/``) or a
+    ``results.json``; without either, a ``results.md`` or a figure there is
+    the user's own file.
+    """
+    from dereps.plots_bench import BENCH_FIGURES
+
+    if (out / "results.json").exists() or (out / "results.json").is_symlink() or _run_files(out):
+        return []
+    return [n for n in (*RESULT_FILES, *BENCH_FIGURES)
+            if (out / n).exists() or (out / n).is_symlink()]
+
+
 def _check_bench_dir(out: Path, config: BenchConfig, specs: list[dict[str, Any]],
                      force: bool) -> None:
     """Refuse a directory that holds another benchmark unless ``force`` (reads only)."""
+    if out.is_symlink() and not out.exists():
+        raise OutputDirError(f"benchmark directory {out} is a symbolic link to a missing "
+                             f"{os.readlink(out)!r}; remove it or choose another --out")
     if out.exists() and not out.is_dir():
         raise OutputDirError(f"benchmark directory {out} exists and is not a directory")
     if not out.is_dir():
@@ -671,6 +781,13 @@ def _check_bench_dir(out: Path, config: BenchConfig, specs: list[dict[str, Any]]
                              "or choose another --out)")
     if force:
         return
+    own = _not_a_benchmark(out)
+    if own:
+        raise OutputDirError(
+            f"benchmark directory {out} holds {', '.join(own)} but no benchmark (no results.json "
+            "of dereps bench, no runs/); dereps bench would overwrite them: choose another --out "
+            "or pass --force to overwrite them"
+        )
     why = _other_benchmark(out, config, specs)
     if why is not None:
         raise OutputDirError(
@@ -716,7 +833,9 @@ def run_bench(config: BenchConfig, out: str | Path, *, progress: bool | str = Fa
     raises is retried once; a run that fails twice is kept with an
     ``"error"`` entry.  ``out`` is locked while the benchmark writes (a
     second benchmark there is refused), and a directory that holds a
-    benchmark made with other options (task file bytes included) is refused
+    benchmark made with other options (task file bytes included), or that
+    holds the user's own ``results.md`` or figures of a benchmark's names
+    without being a benchmark (no ``results.json``, no run records), is refused
     unless ``force``, which deletes that benchmark's files (only the names
     dereps writes) and runs every run again.  ``progress``: True shows a
     progress bar (a terminal), ``"plain"`` one line per finished run on
@@ -760,7 +879,11 @@ def run_bench(config: BenchConfig, out: str | Path, *, progress: bool | str = Fa
             _run_todo(config, todo, paths, records, len(specs), progress, claim)
         else:
             claim()
-        results = strict_json(aggregate(config, records))
+        # statistics and figures of runs that never reached a threshold hold NaN by design
+        # (None in results.json, a gap in a figure): numpy's warnings about them are no news
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            results = strict_json(aggregate(config, records))
         results["command"] = command or ""
         atomic_write_text(out / "results.json", json.dumps(results, indent=1, allow_nan=False) + "\n")
         atomic_write_text(out / "results.md", results_markdown(results))
@@ -768,7 +891,9 @@ def run_bench(config: BenchConfig, out: str | Path, *, progress: bool | str = Fa
             try:
                 from dereps import plots_bench
 
-                plots_bench.bench_figures(out, results, records)
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    plots_bench.bench_figures(out, results, records)
             except ImportError:  # matplotlib is an extra
                 pass
     return results

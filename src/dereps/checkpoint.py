@@ -11,9 +11,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import struct
-import zipfile
-import zlib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -103,21 +100,22 @@ def load_checkpoint(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, 
     CheckpointError
         Missing, unreadable, truncated, or checksum mismatch.
     """
+    from dereps.readers import load_npz
+
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise CheckpointError(f"no checkpoint at {path}")
     try:
-        with open(path, "rb") as f:
-            magic = f.read(4)
-        if magic != b"PK\x03\x04":  # numpy would guess at pickle and suggest allow_pickle
-            raise ValueError("not an .npz archive (no zip header)")
-        with np.load(path, allow_pickle=False) as z:
-            if not isinstance(z, np.lib.npyio.NpzFile):
-                raise ValueError("not an .npz archive")
-            data = {k: z[k] for k in z.files}
-    except (OSError, ValueError, TypeError, KeyError, IndexError, EOFError, MemoryError,
-            OverflowError, RuntimeError, zipfile.BadZipFile, zlib.error, struct.error) as exc:
+        if path.is_file():
+            with open(path, "rb") as f:
+                magic = f.read(4)
+            if magic != b"PK\x03\x04":  # numpy would guess at pickle and suggest allow_pickle
+                raise ValueError("not an .npz archive (no zip header)")
+        # the checked loader: regular files only, a size cap, headers checked before allocation
+        data = load_npz(path, error=CheckpointError, what="checkpoint")
+    except (OSError, ValueError, CheckpointError) as exc:
         text = " ".join(str(exc).split()) or type(exc).__name__
+        text = text.removeprefix(f"{path}: ")
         raise CheckpointError(f"checkpoint {path} is unreadable or truncated ({text})") from None
     if "__sha256__" not in data or "__meta__" not in data:
         raise CheckpointError(f"checkpoint {path} has no checksum")

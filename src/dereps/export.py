@@ -66,6 +66,7 @@ import hashlib
 import io
 import json
 import math
+import os
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -75,8 +76,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from dereps.errors import ConfigError, JointLimitError, OutputDirError
+from dereps.errors import CheckpointError, ConfigError, JointLimitError, OutputDirError
 from dereps.feasibility import uniform_times
+from dereps.limits import MAX_EXPORT_RATE, check_export
 from dereps.robots.joint_limits import KINDS, JointLimits
 from dereps.robots.joint_trajectory import (
     JointTrajectory,
@@ -259,9 +261,12 @@ def _task_file_bytes(task: str) -> bytes:
     """Bytes of a task file or of the built-in task called ``task``."""
     from importlib import resources
 
+    from dereps.errors import TaskFileError
+    from dereps.readers import read_bytes
+
     p = Path(task)
     if p.suffix == ".toml" or p.is_file():
-        return p.read_bytes()
+        return read_bytes(p, max_bytes=1 << 20, error=TaskFileError, what="task file")
     return resources.files("dereps.tasks").joinpath(f"{task}.toml").read_bytes()
 
 
@@ -372,9 +377,15 @@ def _check_number(name: str, v: Any, lo: float, hi: float, lo_open: bool = False
 
 def _previous_files(out: Path) -> list[Path]:
     """The files a previous export in ``out`` listed in its ``export.json`` (existing ones)."""
-    try:
-        listed = json.loads((out / "export.json").read_text(encoding="utf-8")).get("files", [])
-    except (OSError, ValueError, AttributeError):
+    from dereps.errors import ExportFileError
+    from dereps.readers import read_json
+
+    if not (out / "export.json").exists():
+        return []
+    try:  # the checked loader: a FIFO or a link to /dev/zero there must not block or fill memory
+        listed = read_json(out / "export.json", error=ExportFileError, what="export manifest")
+        listed = listed.get("files", []) if isinstance(listed, dict) else []
+    except ExportFileError:
         return []
     found = []
     for name in listed if isinstance(listed, list) else []:
@@ -446,9 +457,12 @@ def export_run(run_dir: str | Path, out_dir: str | Path, *, rate: float = DEFAUL
     for name, v in (("samples", samples), ("seed", seed)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
             raise ConfigError(f"{name} must be an integer >= 0, got {v!r}")
-    rate = _check_number("rate (Hz)", rate, 0.0, 10000.0, lo_open=True)
+    rate = _check_number("rate (Hz)", rate, 0.0, MAX_EXPORT_RATE, lo_open=True)
     rest_ramp = _check_number("rest_ramp (s)", rest_ramp, 0.0, np.inf)
     out = Path(out_dir)
+    if out.is_symlink() and not out.exists():
+        raise OutputDirError(f"export directory {out} is a symbolic link to a missing "
+                             f"{os.readlink(out)!r}; remove it or choose another --out")
     if out.exists() and not out.is_dir():
         raise OutputDirError(f"export directory {out} exists and is not a directory")
     if out.is_dir() and any(not p.name.startswith(".") for p in out.iterdir()) and not overwrite:
@@ -460,6 +474,10 @@ def export_run(run_dir: str | Path, out_dir: str | Path, *, rate: float = DEFAUL
     rig = skill.backend.rig
     names_all = _joint_names(tuple(rig.arm_names), joint_names)
     warp = RestWarp(task.duration, rest_ramp)
+    # every trajectory is held until all are checked: bound them before any is computed
+    # (the home segment, a few seconds at most, is not known yet)
+    check_export(n_trajectories=1 + int(samples), n_points=int(math.ceil(warp.total * rate)) + 1,
+                 n_joints=7 * rig.n_arms)
     home_q = parse_home(home, rig.q_init)
     lim: JointLimits = rig.limits
     W = [run.mean]
@@ -563,6 +581,16 @@ def export_run(run_dir: str | Path, out_dir: str | Path, *, rate: float = DEFAUL
                            "time_s": float(tr.time[i]),
                            "value": float(np.asarray(x).reshape(tr.time.size, -1)[i, j])}
 
+    # the task file the run learned (load_run checked it against the run's digest): the
+    # bytes copied must be those bytes, even if the file was edited meanwhile
+    task_bytes = _task_file_bytes(run.config.task)
+    task_sha = hashlib.sha256(task_bytes).hexdigest()
+    recorded_sha = run.summary.get("task_sha256")
+    if recorded_sha is not None and task_sha != recorded_sha:
+        raise CheckpointError(f"{run_dir}: the task file {run.config.task} changed while it was "
+                              "exported (its SHA-256 is not summary.json's task_sha256); nothing "
+                              "was written")
+
     # write: a previous export's files go first (only those it listed)
     if overwrite and out.is_dir():
         for p in _previous_files(out):
@@ -577,13 +605,12 @@ def export_run(run_dir: str | Path, out_dir: str | Path, *, rate: float = DEFAUL
         files.append(atomic_write_text(out / f"{name}.csv", _joint_csv(tr)))
         files.append(atomic_write_text(out / f"{name}_tcp.csv", _tcp_csv(tr)))
         files.append(atomic_write_text(out / f"{name}_gripper.json", json.dumps(tl, indent=1) + "\n"))
-    task_bytes = _task_file_bytes(run.config.task)
     files.append(atomic_write_bytes(out / "task.toml", task_bytes))
     base_pos, base_quat = rig.arm_base_world()
     manifest = {
         "run_dir": str(run_dir), "task": task.name, "task_source": str(run.config.task),
-        "task_file": "task.toml", "task_sha256": hashlib.sha256(task_bytes).hexdigest(),
-        "task_digest_matches": task_digest(run.config.task) == hashlib.sha256(task_bytes).hexdigest(),
+        "task_file": "task.toml", "task_sha256": task_sha,
+        "task_digest_matches": (recorded_sha or task_digest(run.config.task)) == task_sha,
         "method": run.summary.get("method"), "backend": run.config.backend,
         "joint_source": source, "rate_hz": rate,
         "trajectories": names, "samples_seed": int(seed) if samples else None,

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import csv
 import hashlib
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -85,13 +84,13 @@ class ReplayResult:
 
 
 def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
+    """A JSON file of the export through the checked reader (regular files only, size cap)."""
+    from dereps.readers import read_json
+
+    if not path.exists() and not path.is_symlink():
         raise ExportFileError(f"{path} is missing: is {path.parent} a directory written by "
-                              "dereps export?") from None
-    except (OSError, ValueError) as exc:
-        raise ExportFileError(f"{path} cannot be read ({exc})") from None
+                              "dereps export?")
+    return read_json(path, error=ExportFileError, what="export file")
 
 
 def _seconds(tfs: Any, where: str) -> float:

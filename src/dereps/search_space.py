@@ -47,6 +47,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dereps.errors import ConfigError, InvalidInputError
+from dereps.limits import MAX_SEARCH_POS_STD, MAX_SEARCH_ROT_STD, check_key_instants
 from dereps.promp import ProMP
 from dereps.tasks.spec import TaskSpec
 
@@ -61,14 +62,18 @@ class SearchSpace:
     ----------
     pos_std : float
         Added trajectory standard deviation of every arm's TCP position at
-        the key instants, m (>= 0; 0 with ``rot_std`` 0: the demonstrations'
+        the key instants, m (>= 0, bounded; 0 with ``rot_std`` 0: the demonstrations'
         prior unchanged).
     rot_std : float
         Added standard deviation of every arm's TCP orientation at the key
         instants, rad (>= 0).
     spacing : float
         Spacing of the key instants over a window and width (standard
-        deviation) of each instant's bump, s (> 0).
+        deviation) of each instant's bump, s (> 0; the key instants it puts
+        in the task's window are bounded by :data:`dereps.limits.MAX_KEY_INSTANTS`).
+
+    ``pos_std`` is at most :data:`dereps.limits.MAX_SEARCH_POS_STD` and
+    ``rot_std`` :data:`dereps.limits.MAX_SEARCH_ROT_STD`.
     """
 
     pos_std: float = 0.0
@@ -76,10 +81,12 @@ class SearchSpace:
     spacing: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("pos_std", "rot_std"):
+        for name, hi, unit in (("pos_std", MAX_SEARCH_POS_STD, " m"),
+                               ("rot_std", MAX_SEARCH_ROT_STD, " rad")):
             v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ConfigError(f"{name} must be finite and >= 0, got {v!r}")
+            if not (math.isfinite(v) and 0 <= v <= hi):  # squared: a huge one overflows
+                raise ConfigError(f"search_{name} must be finite and >= 0, at most {hi:.4g}{unit}, "
+                                  f"got {v!r}")
         if not (math.isfinite(self.spacing) and self.spacing > 0):
             raise ConfigError(f"spacing must be finite and > 0, got {self.spacing!r}")
 
@@ -100,7 +107,9 @@ def key_instants(task: TaskSpec, spacing: float) -> tuple[float, ...]:
     times = {float(p.time) for p in task.targets}
     att = task.attitude
     if att is not None:
-        n = int(math.ceil((att.end - att.start) / spacing - 1e-9)) + 1
+        steps = (att.end - att.start) / spacing
+        check_key_instants(int(min(steps, 1e18)) + 2, spacing, att.end - att.start)
+        n = int(math.ceil(steps - 1e-9)) + 1
         times.update(float(t) for t in np.linspace(att.start, att.end, max(n, 2)))
     return tuple(sorted(times))
 

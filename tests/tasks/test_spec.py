@@ -289,3 +289,17 @@ def test_the_rig_takes_limits_postures_and_base_poses_per_arm() -> None:
     data["rig"]["arms"] = data["rig"]["arms"][:1]
     with pytest.raises(TaskFileError, match=r"rig.arms has 1 tables; the rig has 2 arms"):
         parse_task(data)
+
+
+def test_gn_trim_inf_means_no_trimming_in_a_task_file_too() -> None:
+    """[learn] gn_trim = inf is accepted (as --set gn_trim=inf); other keys stay finite."""
+    data = _builtin("assembly")
+    data["learn"]["gn_trim"] = float("inf")
+    assert parse_task(data).learn["gn_trim"] == float("inf")
+    data["learn"]["gn_trim"] = float("nan")
+    with pytest.raises(TaskFileError, match="learn.gn_trim"):
+        parse_task(data)
+    del data["learn"]["gn_trim"]
+    data["learn"]["prior_scale"] = float("inf")
+    with pytest.raises(TaskFileError, match="learn.prior_scale"):
+        parse_task(data)

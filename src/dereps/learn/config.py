@@ -18,7 +18,7 @@ from dereps.errors import (
     TaskFileError,
     UnknownNameError,
 )
-from dereps.limits import check_counts
+from dereps.limits import MAX_PRIOR_SCALE, check_counts
 from dereps.search import REPS, BufferConfig, ExpandedSearch, Gaussian, Optimizer, REPSConfig
 from dereps.search_space import SearchSpace
 from dereps.tasks.spec import load_task
@@ -146,9 +146,9 @@ def _checked_options(v: dict[str, Any]) -> dict[str, Any]:
         raise ConfigError(f"n_basis (basis functions per DoF) must be an integer >= 2, got {v['n_basis']}")
     if v["n_demos"] is not None and v["n_demos"] < 2:
         raise ConfigError(f"n_demos must be >= 2, got {v['n_demos']}")
-    if not (np.isfinite(v["prior_scale"]) and v["prior_scale"] > 0):
-        raise ConfigError(f"prior_scale (the prior's std multiplier) must be a finite number > 0, "
-                          f"got {v['prior_scale']}")
+    if not (np.isfinite(v["prior_scale"]) and 0 < v["prior_scale"] <= MAX_PRIOR_SCALE):
+        raise ConfigError(f"prior_scale (the prior's std multiplier, at most {MAX_PRIOR_SCALE:g}) "
+                          f"must be a finite number > 0, got {v['prior_scale']}")
     check_counts(rollouts=v["rollouts"], n_basis=v["n_basis"], n_demos=v["n_demos"])
     return v
 
@@ -476,7 +476,12 @@ class LearnConfig:
         except ConfigError as exc:
             raise TaskFileError(f"{task}: [learn]: {exc}") from None
         values.update({k: v for k, v in overrides.items() if v is not None})
-        return cls(task=task, **values)
+        config = cls(task=task, **values)
+        if config.search_space.active:  # its key instants are bounded before any work starts
+            from dereps.search_space import key_instants
+
+            key_instants(spec, config.search_spacing)
+        return config
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> LearnConfig:

@@ -41,7 +41,7 @@ from dereps.search import Optimizer
 from dereps.skill import Skill
 
 __all__ = ["OUTPUT_FILES", "check_out_dir", "clear_run", "remove_stale_temporaries",
-           "interrupts_deferred", "csv_text", "write_outputs"]
+           "interrupts_deferred", "csv_text", "write_outputs", "task_file_path"]
 
 
 #: Files of a run directory (``figures/`` holds the figures).
@@ -68,6 +68,11 @@ def check_out_dir(out: Path, resume: bool, force: bool) -> None:
     if resume and force:
         raise ConfigError("--resume continues the run in the output directory and --force "
                           "overwrites it; pass one of them")
+    if out.is_symlink() and not out.exists():
+        import os
+
+        raise OutputDirError(f"output directory {out} is a symbolic link to a missing "
+                             f"{os.readlink(out)!r}; remove it or choose another --out")
     if out.exists() and not out.is_dir():
         raise OutputDirError(f"output directory {out} exists and is not a directory")
     figdir = out / "figures"
@@ -137,9 +142,34 @@ def interrupts_deferred() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
+def task_file_path(task: str) -> str | None:
+    """The absolute path of the task file ``task`` names (None: a built-in task).
+
+    A run directory is the user's output: the absolute path (not resolved
+    through links) says which file a relative ``--task`` named, whatever
+    directory the run is read back from.
+    """
+    import os
+
+    p = Path(task)
+    if p.suffix == ".toml" or p.exists():
+        return os.path.abspath(p)
+    return None
+
+
 def write_outputs(out: Path, config: LearnConfig, skill: Skill, demo_promp: ProMP,
                    demos: Sequence[Demonstration], search: Optimizer, header: list[str],
-                   rows: list[list[float]], result: LearnResult, figures: bool) -> None:
+                   rows: list[list[float]], result: LearnResult, figures: bool, *,
+                   task_sha256: str | None = None, demos_sha256: str | None = None) -> None:
+    """Write a finished run's files, ``summary.json`` last.
+
+    ``summary.json`` records, besides the result and the config, what the
+    run learned from: ``task_sha256`` (:func:`dereps.tasks.spec.task_digest`
+    of the task file's bytes), ``task_file`` (the task file's absolute path;
+    None for a built-in task) and ``demos_sha256``
+    (:func:`dereps.learn.build.demos_digest` of the demonstrations, those of
+    ``demos.npz``); :func:`dereps.run.load_run` checks them.
+    """
     from dereps.demos.io import save_demonstrations
 
     promp = skill.promp
@@ -164,10 +194,14 @@ def write_outputs(out: Path, config: LearnConfig, skill: Skill, demo_promp: ProM
         try:
             from dereps import plots
 
-            plots.learning_figures(out, skill, demo_promp, demos, search.mean, header, rows)
+            plots.learning_figures(out, skill, demo_promp, demos, search.mean, header, rows,
+                                   rollout=ro)
         except ImportError as exc:  # matplotlib is an extra
             sys.stderr.write(f"warning: figures skipped ({describe_error(exc)})\n")
     summary = result.to_json()
     summary["config"] = config.to_json()
+    summary["task_file"] = task_file_path(config.task)
+    summary["task_sha256"] = task_sha256
+    summary["demos_sha256"] = demos_sha256
     # Last: a summary.json means every other output of the run is complete.
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")

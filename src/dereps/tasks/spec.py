@@ -117,7 +117,7 @@ class _Reader:
         return self.t[k]
 
     def number(self, k: str, default: Any = ..., lo: float = -np.inf, hi: float = np.inf,
-               lo_open: bool = False, integer: bool = False) -> Any:
+               lo_open: bool = False, integer: bool = False, allow_inf: bool = False) -> Any:
         v = self.get(k, default)
         if v is default and default is not ...:
             return v
@@ -128,6 +128,8 @@ class _Reader:
         if isinstance(v, int) and abs(v) > _INT_LIMIT:  # beyond int64/float: out of any range
             lo_s = "(" if lo_open else "["
             raise TaskFileError(f"{self._key(k)} = {_short(v)} is out of range {lo_s}{lo}, {hi}]")
+        if allow_inf and v == np.inf and hi == np.inf:
+            return float(v)
         if not np.isfinite(v) or v < lo or v > hi or (lo_open and v == lo):
             lo_s = "(" if lo_open else "["
             raise TaskFileError(f"{self._key(k)} = {v} is out of range {lo_s}{lo}, {hi}]")
@@ -596,10 +598,14 @@ def _parse_learn(r: _Reader, level: int = 0) -> dict[str, Any]:
             out[k] = r.boolean(k)
         elif kind == "str":
             out[k] = r.string(k)
-        else:
-            out[k] = r.number(k, lo=0.0, integer=kind == "int")
+        else:  # gn_trim = inf: no trimming, as --set gn_trim=inf
+            out[k] = r.number(k, lo=0.0, integer=kind == "int", allow_inf=k in _INF_KEYS)
     r.done()
     return out
+
+
+#: ``[learn]`` keys for which ``inf`` means "no bound" (as on the command line).
+_INF_KEYS = ("gn_trim",)
 
 
 _SPACE_ONLY = ("floating", "mass", "radius", "inertia", "half_size", "base_quat", "reaction_lead")
