@@ -382,3 +382,23 @@ def test_a_command_beyond_a_limit_threshold_costs_and_is_not_a_success(name: str
         np.testing.assert_allclose(ev.rewards, base.rewards * np.exp(-extra), rtol=1e-9)
     # a rollout without a joint command (limit_usage None) reports zero usage
     assert base.metrics["joint_jerk_usage"].tolist() == [0.0, 0.0, 0.0]
+
+
+@pytest.mark.parametrize("depth, ok, metric", [
+    (-0.0009, True, 0.0009),   # 0.9 mm short of docked: engaged, within the 1 mm threshold
+    (-0.0011, False, 0.0011),  # 1.1 mm short: too shallow
+    (0.0009, True, 0.0009),    # 0.9 mm deeper: still above the bottom
+    (0.00101, True, 0.001),    # on the bottom, 10 um of contact compliance: bottomed out, a fit
+    (0.003, True, 0.001),      # (a solver's penetration of any size reads as the bottom)
+])
+def test_a_part_on_the_bottom_of_its_seat_counts_as_fully_inserted(depth: float, ok: bool,
+                                                                  metric: float) -> None:
+    task = load_task("assembly")
+    assert task.mating_depth_gap == 0.001
+    ro = _rollout(task, K=1)
+    o = ro.object_index("protrusion")
+    pos = ro.object_pos.copy()
+    pos[:, :, o] += depth * task.mating_axis  # the groove keeps its identity attitude
+    ev = evaluate(task, _with(ro, object_pos=pos))
+    assert ev.metrics["part_insertion_error_m"][0] == pytest.approx(metric, abs=1e-12)
+    assert (ev.metrics["part_insertion_error_m"][0] <= task.thresholds["part_insertion_error_m"]) == ok

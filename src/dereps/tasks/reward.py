@@ -27,7 +27,10 @@ insertion axis, ``[mating] axis``, ``part_relative_error_m`` is the lateral
 part of ``e_rel`` and ``part_insertion_error_m`` its axial part; with the
 engaged length ``L`` too, ``[mating] engaged_length``, ``part_fit_m = d +
 (L / 2) theta`` is the clearance the fit uses: lateral offset ``d`` plus the
-tilt's shift at the ends of the engaged length), which the built-in assembly
+tilt's shift at the ends of the engaged length; with the gap to the seat's
+bottom, ``[mating] depth_gap``, a part deeper than the gap counts as at the
+gap: it has bottomed out, and the solver's contact compliance is no depth
+error), which the built-in assembly
 tasks threshold with limits derived from the parts' clearance and
 engagement length (see the task files).  ``w_p`` and
 ``w_theta`` are ``[reward] part_pos_weight`` (1/m^2) and
@@ -435,7 +438,10 @@ def evaluate(task: TaskSpec, rollout: Rollout) -> Evaluation:
                 axial = err @ task.mating_axis
                 lateral = err - axial[..., None] * task.mating_axis
                 metrics["part_relative_error_m"] = np.linalg.norm(lateral, axis=-1).max(axis=1)
-                metrics["part_insertion_error_m"] = np.abs(axial).max(axis=1)
+                depth = np.abs(axial)
+                if task.mating_depth_gap > 0:  # deeper than the seat's bottom: bottomed out
+                    depth = np.where(axial > task.mating_depth_gap, task.mating_depth_gap, depth)
+                metrics["part_insertion_error_m"] = depth.max(axis=1)
                 if task.mating_length > 0:  # the clearance the parts use: d + (L/2) theta
                     fit = np.linalg.norm(lateral, axis=-1) + 0.5 * task.mating_length * ang_err
                     metrics["part_fit_m"] = fit.max(axis=1)

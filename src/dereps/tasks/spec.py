@@ -461,6 +461,13 @@ class TaskSpec:
         ``part_fit_m = d + (L / 2) theta`` (lateral offset plus the tilt's
         lateral shift at the ends of the engaged length) is measured: the
         parts fit, wall contact allowed, while it is at most the clearance.
+    mating_depth_gap : float
+        Gap between the docked part and the bottom of its seat along the
+        axis, m (``[mating] depth_gap``; 0: not given).  The axis points the
+        way the part moves to go deeper; a part that reaches the bottom
+        cannot go deeper, and what a contact solver shows beyond it is the
+        contact's compliance, so ``part_insertion_error_m`` counts a part
+        deeper than the gap as at the gap (bottomed out).
     timing : DemoTimingSpec
         How demonstrations are put on the task's time axis (``[demonstrations]``).
     limit_weight : float
@@ -491,6 +498,7 @@ class TaskSpec:
     mating_axis: NDArray[np.float64] | None = None
     mating_length: float = 0.0
     limit_weight: float = 100.0
+    mating_depth_gap: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.reward_form:
@@ -813,10 +821,12 @@ def parse_task(data: Mapping[str, Any], source: str = "<task>") -> TaskSpec:
         learn = _parse_learn(root.table("learn", None))
         mating_axis = None
         mating_length = 0.0
+        depth_gap = 0.0
         if "mating" in data:
             mt = root.table("mating")
             mating_axis = mt.vector("axis", 3, unit=True)
             mating_length = mt.number("engaged_length", default=0.0, lo=0.0, hi=10.0)
+            depth_gap = mt.number("depth_gap", default=0.0, lo=0.0, hi=1.0)
             mt.done()
 
         rig = _parse_rig(root.table("rig"))
@@ -890,7 +900,7 @@ def parse_task(data: Mapping[str, Any], source: str = "<task>") -> TaskSpec:
     return TaskSpec(name, kind, description, duration, n_steps, rate, rig, scene,
                     tuple(targets), attitude, thresholds, base_penalty, dem, form,
                     part_weights[0], part_weights[1], learn, timing, mating_axis, mating_length,
-                    limit_weight)
+                    limit_weight, depth_gap)
 
 
 def builtin_tasks() -> tuple[str, ...]:
