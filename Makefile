@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean sysdeps lock install
+.PHONY: demo test lint bench clean sysdeps lock install docs
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -53,6 +53,11 @@ lint: install
 
 bench: install
 	$(THREADS) $(BIN)/python benchmarks/bench_core.py
+
+# The documentation site (mkdocs.yml: docs/ and the API reference from the docstrings)
+# into site/; every warning is an error.
+docs: install
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir site
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

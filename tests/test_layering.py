@@ -30,7 +30,7 @@ FLOORS: dict[str, int] = {
     "dereps.skill": 5, "dereps.feasibility": 5, "dereps.search_space": 5,
     "dereps.learn": 6, "dereps.history": 6, "dereps.checkpoint": 6, "dereps.plots": 6, "dereps.plots_bench": 6,
     "dereps.plots_frames": 6,
-    "dereps.progress": 6,
+    "dereps.progress": 6, "dereps.tracking": 6,
     "dereps.envs": 7, "dereps.baselines": 7, "dereps.run": 7,
     "dereps.bench": 8, "dereps.render": 8, "dereps.export": 8, "dereps.replay": 8,
     "dereps.cli": 9, "dereps": 9,

@@ -260,6 +260,7 @@ def learn(
     force: Annotated[bool, typer.Option(help="Overwrite a previous run in --out.")] = False,
     figures: Annotated[bool, typer.Option(help="Write figures and renders.")] = True,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress (a bar on a terminal, else one line per update on stderr).")] = False,
+    tensorboard: Annotated[Path | None, typer.Option(metavar="DIR", help="Also write the history as TensorBoard scalars into DIR (the 'track' extra).")] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help=_SET_HELP)] = None,
 ) -> None:
     """Learn a skill from demonstrations and improve it (the task's method: see `dereps tasks`).
@@ -284,7 +285,7 @@ def learn(
                 buffer=buffer, lfd=lfd,
             )
             res = run(cfg, out, resume=resume, force=force, progress=_progress_mode(quiet),
-                      figures=figures)
+                      figures=figures, tensorboard=tensorboard)
         except KeyboardInterrupt as exc:
             _hold_signals()  # again: unwinding may have restored the signal mask
             code = 128 + (signal.SIGTERM if isinstance(exc, _Terminated) else signal.SIGINT)

@@ -47,6 +47,7 @@ from dereps.lock import directory_lock
 from dereps.skill import shape_metrics
 from dereps.tasks.reward import Evaluation
 from dereps.tasks.spec import TaskSpec, task_digest
+from dereps.tracking import HistoryTracker, history_tracker
 
 __all__ = ["learn"]
 
@@ -60,6 +61,7 @@ def learn(
     progress: bool | str | Callable[[int, dict[str, float]], None] = False,
     demos: Sequence[Demonstration] | None = None,
     figures: bool = True,
+    tensorboard: str | Path | None = None,
 ) -> LearnResult:
     """Learn a skill: ProMP from demonstrations, then REPS (Algorithm 1).
 
@@ -92,7 +94,12 @@ def learn(
         Demonstrations to use instead of ``config.demos``/the demonstrator.
     figures : bool
         Write figures (and MuJoCo renders) at the end.
+    tensorboard : path, optional
+        Also write each history row as TensorBoard scalars into this directory
+        (:mod:`dereps.tracking`, the ``track`` extra); changes no result or file of the run.
 
+    Notes
+    -----
     Every input (configuration, task, demonstrations, output directory,
     checkpoint) is validated before anything is written.  A sample whose
     evaluation raises or gives a NaN/inf reward stops the run before the
@@ -118,8 +125,10 @@ def learn(
         from threadpoolctl import threadpool_limits
 
         stack.enter_context(threadpool_limits(limits=1, user_api="blas"))
+        tracker = history_tracker(tensorboard)
+        stack.callback(tracker.close)
         return _learn(config, out, resume=resume, force=force, progress=progress, demos=demos,
-                      figures=figures, t_start=t_start, stack=stack)
+                      figures=figures, t_start=t_start, stack=stack, tracker=tracker)
 
 
 def _learn(
@@ -133,6 +142,7 @@ def _learn(
     figures: bool,
     t_start: float,
     stack: contextlib.ExitStack,
+    tracker: HistoryTracker,
 ) -> LearnResult:
     ckpt_path = out / "checkpoint.npz" if out is not None else None
     state: dict[str, np.ndarray] | None = None
@@ -254,6 +264,7 @@ def _learn(
 
     if state is None:
         save()
+        tracker.add_row(header, rows[-1])
 
     bar: Any = None
     if progress is True:
@@ -293,6 +304,7 @@ def _learn(
                 first_success = search.updates
             done = first_success is not None and config.stop_at_threshold
             save()
+            tracker.add_row(header, rows[-1])
             if bar is not None:
                 bar.advance(search.updates, rows[-1], header)
             if callback is not None:
