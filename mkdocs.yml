@@ -54,6 +54,7 @@ nav:
   - Demonstrations: demonstrations.md
   - Figures: figures.md
   - Method: method.md
+  - How the paper is read: paper-notes.md
   - Results: results.md
   - Space robots: space.md
   - Arms: arms.md

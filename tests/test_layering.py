@@ -3,7 +3,7 @@
 The imports are read from the source (every ``import`` statement, also
 those inside functions and ``TYPE_CHECKING`` blocks, which are dependencies
 all the same), so a lazy import cannot hide an upward arrow.  The floors,
-bottom first, are those of the design (DESIGN.md, "Floors of the house").
+bottom first, are those of the package layout (docs/development.md).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Nothing here calls dereps.search: the REPS weights are found by a bracketed
 root solve of ``KL(m(eta) || uniform) = eps`` on the *raw* rewards (the
-stationarity condition ``g'(eta) = 0`` of the sample dual, NOTES.md Eq. 22),
+stationarity condition ``g'(eta) = 0`` of the sample dual, docs/paper-notes.md Eq. 22),
 not by the package's L-BFGS-B on standardised rewards.
 """
 

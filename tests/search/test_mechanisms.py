@@ -258,7 +258,7 @@ def test_eq32_mixture_is_what_tell_produces(include_demos, expand):
         U = np.vstack([W, Xa[order]]) if include_demos else Xa[order]
         assert diag.buffer_size == U.shape[0]
         dev = U - U.mean(0)
-        cov_b = dev.T @ dev / (U.shape[0] - 1)  # Eq. 32, second term (NOTES.md)
+        cov_b = dev.T @ dev / (U.shape[0] - 1)  # Eq. 32, second term (docs/paper-notes.md)
         m = reference_weights(R, EPS)
         a = 1.0 if expand is None else 1.2
         b = beta * decay**it

@@ -42,7 +42,7 @@ def test_dual_matches_formula_and_fd_gradient():
     r = R - R.max()
     for eta in (0.05, 0.3, 1.0, 5.0, 40.0):
         g, dg = dual(eta, r, EPS)
-        g_ref = eta * EPS + eta * np.log(np.mean(np.exp(r / eta)))  # NOTES.md Eq. 22
+        g_ref = eta * EPS + eta * np.log(np.mean(np.exp(r / eta)))  # docs/paper-notes.md Eq. 22
         assert g == pytest.approx(g_ref, rel=1e-12)
         h = 1e-5 * eta
         fd = (dual(eta + h, r, EPS)[0] - dual(eta - h, r, EPS)[0]) / (2 * h)

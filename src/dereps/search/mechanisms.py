@@ -164,7 +164,7 @@ class ExperienceBuffer:
     def covariance(self) -> NDArray[np.float64] | None:
         """Second term of Eq. 32: covariance of the union around its mean, ``(D, D)``.
 
-        Read (NOTES.md) as the sample covariance with normaliser ``1 / (n - 1)``;
+        Read (docs/paper-notes.md) as the sample covariance with normaliser ``1 / (n - 1)``;
         ``None`` when the union holds fewer than 2 vectors.
         """
         U = self.union()

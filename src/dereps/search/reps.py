@@ -45,7 +45,7 @@ def dual(eta: float, r: NDArray[np.float64], kl_bound: float) -> tuple[float, fl
     """Sample dual ``g(eta)`` of Eq. 22 and its derivative, for shifted rewards ``r <= 0``.
 
     ``g(eta) = eta eps + eta log((1/K) sum_k exp(r_k / eta))`` evaluated as a
-    log-sum-exp with ``max r = 0`` (NOTES.md).  ``g'(eta) = eps - KL(m || u)``
+    log-sum-exp with ``max r = 0`` (docs/paper-notes.md).  ``g'(eta) = eps - KL(m || u)``
     where ``m`` are the normalised weights and ``u`` the uniform weights.
     """
     w = np.exp(r / eta)
@@ -57,7 +57,7 @@ def dual(eta: float, r: NDArray[np.float64], kl_bound: float) -> tuple[float, fl
 
 
 def _weights(r: NDArray[np.float64], eta: float) -> NDArray[np.float64]:
-    w = np.exp(r / eta)  # Eq. (25), standard form (NOTES.md): q(Omega_k) is in the sampling
+    w = np.exp(r / eta)  # Eq. (25), standard form (docs/paper-notes.md): q(Omega_k) is in the sampling
     return w / w.sum()  # normalised, Algorithm 1
 
 
@@ -308,7 +308,7 @@ class REPS:
                 f"kl_bound {self.config.kl_bound} >= log K = {np.log(X.shape[0]):.3f} for K = {X.shape[0]}"
             )
         eta, m, kl = solve_dual(R, self.config.kl_bound, self._eta)  # Eq. (23)
-        mean = m @ X  # Eq. (26): WLS on trajectories Psi Omega_k == weighted mean (NOTES.md)
+        mean = m @ X  # Eq. (26): WLS on trajectories Psi Omega_k == weighted mean (docs/paper-notes.md)
         dev = X - mean
         f = 1.0 - float(m @ m)  # Eq. (29) with sum m = 1
         cov_w = (dev.T * m) @ dev / f if f > 1e-12 else np.zeros((self.dim, self.dim))  # Eq. (28)

@@ -46,7 +46,7 @@ Grasping, ``form = "board"`` (the default: Eq. 33 plus the board terms the task 
                     + sum_a mean_t ||s_a(t)||^2) ))
 
 with ``t`` over the transport, where ``theta_a(t)`` is the geodesic angle
-(NOTES.md: not a difference of Euler angles) between the desired board
+(docs/paper-notes.md: not a difference of Euler angles) between the desired board
 attitude and the board attitude implied by arm ``a``'s end-effector (its
 attitude at ``t`` composed with the arm-to-board rotation at the start of the
 transport): the two terms of Eq. 33.  ``phi(t)`` is the measured attitude
