@@ -71,3 +71,23 @@ def test_the_replay_command_prints_the_metrics_against_the_thresholds(mujoco_exp
         "does not meet the task's thresholds: ")
     r = runner.invoke(app, ["replay", str(export_dir / "nothing")])
     assert r.exit_code == 2 and "export.json" in r.stderr
+
+
+def test_a_floating_rigs_export_holds_the_mujoco_backends_own_joint_command(tmp_path) -> None:
+    """space_assembly3 (free-floating, reaction lead): the export takes the joints from
+    MujocoBackend.joint_command (whose IK leads the base's reaction), not from the plain
+    IK of the kinematic rig it loads the run with; export.json names the run's backend."""
+    import json
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DerepsWarning)
+        learn(config_for_method("promp-condition", task="space_assembly3", backend="mujoco",
+                                n_demos=10, threads=1), tmp_path / "run", figures=False)
+    export_run(tmp_path / "run", tmp_path / "x", rate=250.0, ignore_limits=True)
+    manifest = json.loads((tmp_path / "x" / "export.json").read_text())
+    assert manifest["backend"] == "mujoco" and "joint_command" in manifest["joint_source"]
+    run = load_run(tmp_path / "run")
+    q, _, _, _ = run.skill.backend.joint_command(run.skill.command(run.mean[None]))
+    run.skill.backend.close()
+    res = replay_export(tmp_path / "x")
+    assert np.max(np.abs(res.joint_pos - q[0])) < 1e-5  # rad: the backend's joints

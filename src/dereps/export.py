@@ -488,7 +488,9 @@ def export_run(run_dir: str | Path, out_dir: str | Path, *, rate: float = DEFAUL
 
     # 1. the skill's joints q(s) on a grid of skill times
     problems: list[str] = []
-    floating_mujoco = rig.floating is not None and run.config.backend == "mujoco"
+    # the backend the run learned on (summary.json), not the kinematic one loaded above
+    learned_on = str(run.summary.get("backend", run.config.backend))
+    floating_mujoco = rig.floating is not None and learned_on == "mujoco"
     if floating_mujoco:
         source = ("the MuJoCo backend's joint command (MujocoBackend.joint_command, leading the "
                   "base's reaction) on the task's grid")
@@ -611,7 +613,7 @@ def export_run(run_dir: str | Path, out_dir: str | Path, *, rate: float = DEFAUL
         "run_dir": str(run_dir), "task": task.name, "task_source": str(run.config.task),
         "task_file": "task.toml", "task_sha256": task_sha,
         "task_digest_matches": (recorded_sha or task_digest(run.config.task)) == task_sha,
-        "method": run.summary.get("method"), "backend": run.config.backend,
+        "method": run.summary.get("method"), "backend": learned_on,
         "joint_source": source, "rate_hz": rate,
         "trajectories": names, "samples_seed": int(seed) if samples else None,
         "skill_duration_s": float(task.duration), "rest_ramp_s": rest_ramp,
