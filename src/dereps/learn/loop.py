@@ -330,7 +330,7 @@ def _learn(
     )
     if out is not None:
         write_outputs(out, config, skill, demo_promp, demos_used, search, header, rows, result,
-                      figures, task_sha256=task_sha, demos_sha256=digest)
+                      figures, task_sha256=task_sha, demos_sha256=digest, rollout=final)
     return result
 
 

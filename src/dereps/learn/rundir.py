@@ -38,6 +38,7 @@ from dereps.learn.evaluate import describe_error
 from dereps.learn.result import LearnResult
 from dereps.promp import ProMP
 from dereps.search import Optimizer
+from dereps.sim.rollout import Rollout
 from dereps.skill import Skill
 
 __all__ = ["OUTPUT_FILES", "check_out_dir", "clear_run", "remove_stale_temporaries",
@@ -160,8 +161,12 @@ def task_file_path(task: str) -> str | None:
 def write_outputs(out: Path, config: LearnConfig, skill: Skill, demo_promp: ProMP,
                    demos: Sequence[Demonstration], search: Optimizer, header: list[str],
                    rows: list[list[float]], result: LearnResult, figures: bool, *,
-                   task_sha256: str | None = None, demos_sha256: str | None = None) -> None:
+                   task_sha256: str | None = None, demos_sha256: str | None = None,
+                   rollout: Rollout | None = None) -> None:
     """Write a finished run's files, ``summary.json`` last.
+
+    ``rollout`` is the final mean's rollout when the caller has it (the
+    loop does, for the joint-limit report): it is not run again.
 
     ``summary.json`` records, besides the result and the config, what the
     run learned from: ``task_sha256`` (:func:`dereps.tasks.spec.task_digest`
@@ -181,7 +186,7 @@ def write_outputs(out: Path, config: LearnConfig, skill: Skill, demo_promp: ProM
         "duration": np.array(skill.task.duration),
     }))
     cmd = skill.command(search.mean[None])
-    ro = skill.rollout(search.mean[None])
+    ro = skill.rollout(search.mean[None]) if rollout is None else rollout
     atomic_write_bytes(out / "trajectory.npz", npz_bytes({
         "time": cmd.time, "command_pos": cmd.pos[0], "command_quat": cmd.quat[0],
         "ee_pos": ro.ee_pos[0], "ee_quat": ro.ee_quat[0], "joint_pos": ro.joint_pos[0],

@@ -709,13 +709,13 @@ class MujocoBackend:
         lim = self.rig.limits
         if limited is not None and limited.any():
             n_col = A * J
-            for k in np.flatnonzero(limited):
-                cols = slice(k * n_col, (k + 1) * n_col)
-                p_lim, v_lim = rate_limit(pos[:, cols], dt, np.tile(lim.qd_max, A),
-                                          np.tile(lim.qdd_max, A))
-                pos[:, cols] = p_lim
-                vel[:-1, cols] = v_lim[1:]  # the velocity over the step that starts here
-                vel[-1, cols] = 0.0
+            ks = np.flatnonzero(limited)  # all limited samples in one pass over the steps
+            cols = (ks[:, None] * n_col + np.arange(n_col)).ravel()
+            p_lim, v_lim = rate_limit(pos[:, cols], dt, np.tile(lim.qd_max, A * ks.size),
+                                      np.tile(lim.qdd_max, A * ks.size))
+            pos[:, cols] = p_lim
+            vel[:-1, cols] = v_lim[1:]  # the velocity over the step that starts here
+            vel[-1, cols] = 0.0
         lo, hi = self._q_range()
         pos = np.clip(pos.reshape(n_phys, Kc, A, J), lo - ASSET_JOINT_OFFSET, hi - ASSET_JOINT_OFFSET)
         vel = vel.reshape(n_phys, Kc, A, J)
