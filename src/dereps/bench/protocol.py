@@ -200,7 +200,13 @@ def load_protocol(path: str | Path) -> Protocol:
             raise ConfigError(f"{path}: [protocol] needs {k!r}")
     task = head["task"]
     if isinstance(task, str) and task.endswith(".toml") and not Path(task).is_absolute():
-        task = str((Path(path).parent / task).resolve())  # relative to the protocol file
+        # relative to the protocol file; written relative to the working directory where it
+        # lies below it, so that records carry no machine path
+        full = (Path(path).parent / task).resolve()
+        try:
+            task = str(full.relative_to(Path.cwd().resolve()))
+        except ValueError:
+            task = str(full)
     return Protocol(task=task, backend=head["backend"], tune_seeds=head["tune_seeds"],
                     eval_seeds=head["eval_seeds"], grids=dict(data.get("methods", {})),
                     footing=dict(data.get("footing", {})), max_updates=head.get("max_updates", 300),
