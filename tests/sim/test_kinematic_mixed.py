@@ -3,9 +3,9 @@
 Each arm is solved by its own IK and tracked within its own limits; the
 rollout's joint arrays carry NaN padding beyond the UR5e's 6 joints; the
 limit usage is measured against each arm's limits; an arm of a mixed rig
-moves exactly as it does alone.  The MuJoCo scene and the step-based
-stepper build Pandas only and refuse the rig, naming issue 26.  Seeded,
-explicit tolerances.
+moves exactly as it does alone.  The step-based stepper builds Pandas only
+and refuses the rig (the MuJoCo scene builds it:
+``tests/sim/mujoco/test_model_arm.py``).  Seeded, explicit tolerances.
 """
 
 from __future__ import annotations
@@ -143,15 +143,7 @@ def test_grasps_attach_to_any_arm(rig: Rig) -> None:
     assert np.max(np.linalg.norm(off, axis=-1)) < 1e-9
 
 
-def test_the_mujoco_scene_and_the_stepper_refuse_a_rig_with_other_arms(rig: Rig) -> None:
-    from dereps.sim.backend import make_backend
-    from dereps.sim.mujoco.scene import build_spec
-
-    with pytest.raises(BackendError, match=r"builds Franka Pandas only, and this rig has arm1 "
-                                           r"\(ur5e\).*issue 26.*--backend kinematic"):
-        build_spec(rig, Scene())
-    with pytest.raises(BackendError, match="issue 26"):
-        make_backend("mujoco", rig, Scene())
+def test_the_stepper_refuses_a_rig_with_other_arms() -> None:
     from dereps.sim.stepper import TaskStepper
     from dereps.tasks.spec import load_task
 

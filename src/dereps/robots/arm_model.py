@@ -186,6 +186,10 @@ class ArmModel:
     limits : JointLimits
         Joint position range (rad) and speed, acceleration and jerk limits,
         ``n`` joints each.
+    source : str or None
+        The MJCF or URDF file the chain was read from (None: built from an
+        ``MjSpec``, an ``MjModel`` or the transforms).  The MuJoCo scene
+        builds the arm from it (:mod:`dereps.sim.mujoco.model_arm`).
 
     Raises
     ------
@@ -205,6 +209,7 @@ class ArmModel:
     ee_pos: NDArray[np.float64]
     ee_quat: NDArray[np.float64]
     limits: JointLimits
+    source: str | None = None
     # derived: per joint the rotation F_R, F_R K and F_R K^2 (Rodrigues), the EE rotation
     _B: NDArray[np.float64] = field(init=False, repr=False)
     _ee_R: NDArray[np.float64] = field(init=False, repr=False)
@@ -231,6 +236,9 @@ class ArmModel:
         object.__setattr__(self, "joint_ref", _frozen(self.joint_ref, (n,), "joint_ref"))
         object.__setattr__(self, "ee_pos", _frozen(self.ee_pos, (3,), "ee_pos"))
         object.__setattr__(self, "ee_quat", _unit_quats(self.ee_quat, (4,), "ee_quat"))
+        if self.source is not None and not isinstance(self.source, str):
+            raise ConfigError(f"arm {self.name!r}: source must be a file path or None, got "
+                              f"{type(self.source).__name__}")
         if not isinstance(self.limits, JointLimits) or self.limits.q_min.shape != (n,):
             got = getattr(getattr(self.limits, "q_min", None), "shape", type(self.limits).__name__)
             raise ConfigError(f"arm {self.name!r} needs JointLimits of {n} joints, got {got}")
@@ -468,6 +476,7 @@ class ArmModel:
             ee_pos=p_ee,
             ee_quat=matrix_to_quat(R_ee),
             limits=limits,
+            source=str(Path(source).resolve()) if isinstance(source, (str, Path)) else None,
         )
 
     def with_tcp_offset(self, tcp_offset: tuple[ArrayLike, ArrayLike]) -> ArmModel:

@@ -78,13 +78,10 @@ from dereps.rotations import quat_conjugate, quat_multiply, quat_normalize, rota
 from dereps.sim.command import validate_command
 from dereps.sim.mujoco.reaction import lead_base_motion, predict_base_motion
 from dereps.sim.mujoco.scene import (
-    ASSET_JOINT_OFFSET,
     FINGER_OPEN,
     SceneLayout,
     SceneOptions,
-    asset_to_official,
     build_model,
-    official_to_asset,
 )
 from dereps.sim.rate_limit import rate_limit
 from dereps.sim.rollout import PoseCommand, Rollout
@@ -269,18 +266,31 @@ class MujocoBackend:
         self._id_data: mujoco.MjData | None = None
         self._datas = [mujoco.MjData(self.model) for _ in range(self.config.nthread)]
         L = self.layout
-        per_arm = 3 * 7 + 2
+        J = L.max_joints
+        per_arm = 3 * J + 2
         base = np.arange(L.n_arms)[:, None] * per_arm
         self._regular_ctrl = (
-            self.model.nu == L.n_arms * per_arm
-            and np.array_equal(L.arm_ctrl_pos, base + 3 * np.arange(7))
-            and np.array_equal(L.arm_ctrl_vel, base + 3 * np.arange(7) + 1)
-            and np.array_equal(L.arm_ctrl_ff, base + 3 * np.arange(7) + 2)
-            and np.array_equal(L.finger_ctrl, base + 21 + np.arange(2))
+            L.all_panda_shaped
+            and self.model.nu == L.n_arms * per_arm
+            and np.array_equal(L.arm_ctrl_pos, base + 3 * np.arange(J))
+            and np.array_equal(L.arm_ctrl_vel, base + 3 * np.arange(J) + 1)
+            and np.array_equal(L.arm_ctrl_ff, base + 3 * np.arange(J) + 2)
+            and np.array_equal(L.finger_ctrl, base + 3 * J + np.arange(2))
         )
+        self._mask = L.joint_mask  # (A, J): joints, not padding
+        # per-arm joint limits as (A, J) arrays (padding: no range, unit rates)
+        lims = _arm_limits(rig, L.n_arms)
+        self._lo = np.full((L.n_arms, J), -np.inf)
+        self._hi = np.full((L.n_arms, J), np.inf)
+        self._qd_max = np.ones((L.n_arms, J))
+        self._qdd_max = np.ones((L.n_arms, J))
+        for a, lim in enumerate(lims):
+            n = L.n_joints[a]
+            self._lo[a, :n], self._hi[a, :n] = lim.q_min, lim.q_max
+            self._qd_max[a, :n], self._qdd_max[a, :n] = lim.qd_max, lim.qdd_max
         self._pool: mujoco.rollout.Rollout | None = None
         self._scratch = mujoco.MjData(self.model)
-        self._q_init = np.array([np.asarray(a.q_init, dtype=float) for a in rig.arms])
+        self._q_init = _padded_q_init(rig, L)  # (A, J) rad, NaN padding
         self._template = self._template_state()
         self._obj_init_pos = np.array([np.asarray(o.pos, float) for o in scene.objects]).reshape(-1, 3)
         self._obj_init_quat = np.array([quat_normalize(o.quat) for o in scene.objects]).reshape(-1, 4)
@@ -340,8 +350,9 @@ class MujocoBackend:
             d.qpos[L.base_qpos:L.base_qpos + 3] = np.asarray(self.rig.base_pos, dtype=float)
             d.qpos[L.base_qpos + 3:L.base_qpos + 7] = quat_normalize(self.rig.base_quat)
         d.qpos[L.finger_qpos.ravel()] = FINGER_OPEN
-        for a in range(L.n_arms):
-            d.qpos[L.arm_qpos[a]] = official_to_asset(np.clip(self._q_init[a], *self._q_range()))
+        lo, hi = self._q_range()
+        q0 = np.clip(self._q_init, lo, hi) - L.joint_offset  # asset angles
+        d.qpos[L.arm_qpos[self._mask]] = q0[self._mask]
         state = np.empty(mujoco.mj_stateSize(m, _FULL))
         mujoco.mj_getState(m, d, state, _FULL)
         return state
@@ -355,8 +366,9 @@ class MujocoBackend:
 
         Parameters
         ----------
-        q0 : array_like, shape (K, A, 7)
-            Initial joint angles, rad (official convention).
+        q0 : array_like, shape (K, A, J)
+            Initial joint angles, rad (official convention; NaN or any value
+            in the padding of an arm with fewer than ``J`` joints).
 
         Returns
         -------
@@ -364,16 +376,22 @@ class MujocoBackend:
         """
         q0 = np.asarray(q0, dtype=float)
         L = self.layout
-        if q0.ndim != 3 or q0.shape[1:] != (L.n_arms, 7):
-            raise InvalidInputError(f"q0 must have shape (K, {L.n_arms}, 7), got {q0.shape}")
+        J = L.max_joints
+        if q0.ndim != 3 or q0.shape[1:] != (L.n_arms, J):
+            raise InvalidInputError(f"q0 must have shape (K, {L.n_arms}, {J}), got {q0.shape}")
         states = np.tile(self._template, (q0.shape[0], 1))
-        states[:, 1 + L.arm_qpos] = official_to_asset(q0)  # state = [time, qpos, ...]
+        m = self._mask
+        states[:, 1 + L.arm_qpos[m]] = (q0 - L.joint_offset)[:, m]  # state = [time, qpos, ...]
         return states
 
     def _q_range(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The rig's joint position range ``(q_min, q_max)``, (7,) rad each."""
-        lim = self.rig.limits
-        return np.asarray(lim.q_min), np.asarray(lim.q_max)
+        """Each arm's joint position range ``(q_min, q_max)``, (A, J) rad each (padding: +-inf)."""
+        return self._lo, self._hi
+
+    def _all_finite(self, q: NDArray) -> NDArray[np.bool_]:
+        """Per sample of ``q`` (K, ..., A, J): every joint (not the padding) finite, (K,)."""
+        ok = np.isfinite(q) | ~self._mask
+        return np.all(ok.reshape(q.shape[0], -1), axis=1)
 
     # ------------------------------------------------------------------ execution
 
@@ -395,7 +413,7 @@ class MujocoBackend:
             ``backend="mujoco"``, sampled at ``command.time``; ``ik_error`` is
             the largest IK position residual (m), ``info`` holds timings,
             physics step counts, finger positions ``finger_pos`` (K, G, A, 2) m
-            and the joint setpoints ``joint_target`` (K, G, A, 7) rad.
+            and the joint setpoints ``joint_target`` (K, G, A, J) rad.
 
         Raises
         ------
@@ -427,8 +445,9 @@ class MujocoBackend:
 
         Returns
         -------
-        q : ndarray, shape (K, G, A, 7)
-            Joint setpoints at ``command.time``, rad (official convention).
+        q : ndarray, shape (K, G, A, J)
+            Joint setpoints at ``command.time``, rad (official convention;
+            NaN in the padding of an arm with fewer than ``J`` joints).
         ik_error : ndarray, shape (K,)
             Largest IK position residual of each sample, m (inf: non-finite).
         failed : ndarray of bool, shape (K,)
@@ -453,17 +472,19 @@ class MujocoBackend:
         if self.layout.floating:
             for _ in range(self.config.reaction_lead):
                 q_lead = np.clip(np.asarray(res.q, dtype=float), *self._q_range())  # as executed
-                q_lead[~np.all(np.isfinite(q_lead), axis=(1, 2, 3))] = self._q_init  # as below
+                q_lead[~self._all_finite(q_lead)] = self._q_init  # as below
+                q_lead = np.where(self._mask, q_lead, 0.0)
                 bpos, bquat = predict_base_motion(
                     self.model, self.layout, self.initial_state(q_lead[:, 0]), t,
-                    official_to_asset(q_lead))
+                    q_lead - self.layout.joint_offset)
                 lpos, lquat = lead_base_motion(pos, quat, bpos, bquat, self.rig.base_pos,
                                                self.rig.base_quat)
                 res = self.rig.ik_trajectory(lpos, lquat, **dict(self.config.ik_options))
         q = np.array(res.q, dtype=float)
-        if q.shape != pos.shape[:3] + (7,):
+        J = self.layout.max_joints
+        if q.shape != pos.shape[:3] + (J,):
             raise BackendError(f"rig.ik_trajectory returned q of shape {q.shape}, expected "
-                               f"{pos.shape[:3] + (7,)}")
+                               f"{pos.shape[:3] + (J,)}")
         perr = np.asarray(res.pos_error, dtype=float).reshape(K, -1)
         rerr = np.asarray(res.rot_error, dtype=float).reshape(K, -1)
         ok = np.asarray(res.ok, dtype=bool).reshape(K)
@@ -472,7 +493,7 @@ class MujocoBackend:
         for k in np.flatnonzero(~ok):
             failure[k] = (f"IK failed: position residual {ik_error[k]:.4g} m, "
                           f"rotation residual {np.nanmax(rerr[k]):.4g} rad")
-        bad = ~np.all(np.isfinite(q), axis=(1, 2, 3))
+        bad = ~self._all_finite(q)
         for k in np.flatnonzero(bad):
             failure[k] = failure[k] or "IK failed: non-finite joint angles"
             q[k] = self._q_init[None]
@@ -494,9 +515,11 @@ class MujocoBackend:
         ----------
         time : array_like, shape (G,)
             Grid times, s (start at 0, strictly increasing).
-        joint_pos : array_like, shape (K, G, A, 7)
+        joint_pos : array_like, shape (K, G, A, J)
             Joint setpoints at the grid times, rad, official convention;
-            clipped to the joint limits.  The arms start at rest at
+            clipped to the joint limits (``J`` the rig's largest joint
+            count; an arm with fewer joints has NaN padding, which is
+            ignored).  The arms start at rest at
             ``joint_pos[:, 0]``.
         ik_error : array_like, shape (K,), optional
             Copied to the Rollout (default zeros).
@@ -520,11 +543,12 @@ class MujocoBackend:
         L = self.layout
         if t.ndim != 1 or t.size < 2 or abs(t[0]) > 1e-12 or np.any(np.diff(t) <= 0):
             raise InvalidInputError("time must have shape (G,), G >= 2, start at 0, increase")
-        if q.ndim != 4 or q.shape[1:] != (t.size, L.n_arms, 7):
+        J = L.max_joints
+        if q.ndim != 4 or q.shape[1:] != (t.size, L.n_arms, J):
             raise InvalidInputError(
-                f"joint_pos must have shape (K, {t.size}, {L.n_arms}, 7), got {q.shape}"
+                f"joint_pos must have shape (K, {t.size}, {L.n_arms}, {J}), got {q.shape}"
             )
-        if not np.all(np.isfinite(q)):
+        if not np.all(self._all_finite(q)):
             raise InvalidInputError("joint_pos has non-finite entries")
         K, G = q.shape[:2]
         failed_ = np.zeros(K, bool) if failed is None else np.array(failed, dtype=bool).reshape(K)
@@ -535,7 +559,11 @@ class MujocoBackend:
         close_at = self._close_times(grip_close)
         lo, hi = self._q_range()
         q = np.clip(q, lo, hi)
-        usage = command_usage(t, q, self.rig.limits)
+        usage = command_usage(t, q, self.rig.command_limits)
+        q_target = q
+        if not L.all_panda_shaped:
+            q_target = np.where(self._mask, q, np.nan)  # the record: NaN padding
+            q = np.where(self._mask, q, 0.0)  # the simulation: padding ignored
         # beyond a speed or acceleration limit the stream is rate-limited (franka::limitRate)
         beyond = np.any(usage.usage[:, :, 1:3] > 1.0, axis=1)
         limited = beyond.any(axis=1)
@@ -582,8 +610,15 @@ class MujocoBackend:
 
         ee_pos = rec[:, :, L.sens_tcp_pos]
         ee_quat = quat_normalize(rec[:, :, L.sens_tcp_quat])
-        joint = asset_to_official(rec[:, :, L.sens_joint_pos])
-        joint_vel = rec[:, :, L.sens_joint_vel]
+        m = self._mask
+        if L.all_panda_shaped:
+            joint = rec[:, :, L.sens_joint_pos] + L.joint_offset
+            joint_vel = rec[:, :, L.sens_joint_vel]
+        else:
+            joint = np.full((K, G, L.n_arms, J), np.nan)
+            joint_vel = np.full((K, G, L.n_arms, J), np.nan)
+            joint[:, :, m] = rec[:, :, L.sens_joint_pos[m]] + L.joint_offset[m]
+            joint_vel[:, :, m] = rec[:, :, L.sens_joint_vel[m]]
         O = len(L.object_names)
         obj_pos = rec[:, :, L.sens_object_pos] if O else np.zeros((K, G, 0, 3))
         obj_quat = quat_normalize(rec[:, :, L.sens_object_quat]) if O else np.zeros((K, G, 0, 4))
@@ -613,7 +648,7 @@ class MujocoBackend:
                 "chunk_size": chunk,
                 "grasp_mode": self.options.grasp_mode,
                 "finger_pos": rec[:, :, L.sens_finger_pos],
-                "joint_target": q,
+                "joint_target": q_target,
                 "rate_limited": limited,
             },
         )
@@ -687,8 +722,8 @@ class MujocoBackend:
         Kc, G, A, J = q.shape
         dt = self.timestep
         ts = np.minimum(np.arange(n_phys) * dt, t[-1])
-        qa = official_to_asset(q)
-        flat = np.moveaxis(qa, 1, 0).reshape(G, -1)  # (G, Kc*A*7)
+        qa = q - self.layout.joint_offset  # asset angles
+        flat = np.moveaxis(qa, 1, 0).reshape(G, -1)  # (G, Kc*A*J)
         if self.config.interpolation == "cubic" and G >= 3:
             from scipy.interpolate import CubicSpline
 
@@ -706,18 +741,18 @@ class MujocoBackend:
         vel[ts >= t[-1]] = 0.0
         knot_vel[-1] = 0.0
         knot_acc[-1] = 0.0
-        lim = self.rig.limits
         if limited is not None and limited.any():
             n_col = A * J
             ks = np.flatnonzero(limited)  # all limited samples in one pass over the steps
             cols = (ks[:, None] * n_col + np.arange(n_col)).ravel()
-            p_lim, v_lim = rate_limit(pos[:, cols], dt, np.tile(lim.qd_max, A * ks.size),
-                                      np.tile(lim.qdd_max, A * ks.size))
+            p_lim, v_lim = rate_limit(pos[:, cols], dt, np.tile(self._qd_max.ravel(), ks.size),
+                                      np.tile(self._qdd_max.ravel(), ks.size))
             pos[:, cols] = p_lim
             vel[:-1, cols] = v_lim[1:]  # the velocity over the step that starts here
             vel[-1, cols] = 0.0
         lo, hi = self._q_range()
-        pos = np.clip(pos.reshape(n_phys, Kc, A, J), lo - ASSET_JOINT_OFFSET, hi - ASSET_JOINT_OFFSET)
+        off = self.layout.joint_offset
+        pos = np.clip(pos.reshape(n_phys, Kc, A, J), lo - off, hi - off)
         vel = vel.reshape(n_phys, Kc, A, J)
         L = self.layout
         if self.config.feedforward:
@@ -739,14 +774,15 @@ class MujocoBackend:
             arm[..., 2] = np.moveaxis(ff, 0, 1)
             view[..., 3 * J:] = grip[None, :, :, None]
         else:
-            ctrl[:, :, L.arm_ctrl_pos] = np.moveaxis(pos, 0, 1)
-            ctrl[:, :, L.arm_ctrl_vel] = np.moveaxis(vel, 0, 1)
-            ctrl[:, :, L.arm_ctrl_ff] = np.moveaxis(ff, 0, 1)
+            m = self._mask
+            ctrl[:, :, L.arm_ctrl_pos[m]] = np.moveaxis(pos, 0, 1)[:, :, m]
+            ctrl[:, :, L.arm_ctrl_vel[m]] = np.moveaxis(vel, 0, 1)[:, :, m]
+            ctrl[:, :, L.arm_ctrl_ff[m]] = np.moveaxis(ff, 0, 1)[:, :, m]
             ctrl[:, :, L.finger_ctrl] = grip[None, :, :, None]
         return ctrl
 
     def _inverse_dynamics(self, q: NDArray, qd: NDArray, qdd: NDArray) -> NDArray[np.float64]:
-        """Joint torques (G, Kc, A, 7) of the arms' reference motion (asset angles), N m.
+        """Joint torques (G, Kc, A, J) of the arms' reference motion (asset angles), N m (0 in the padding).
 
         ``mj_inverse`` on a copy of the model without constraints (no
         contacts, no limits): ``M qdd + c(q, qd)`` with gravity compensated
@@ -761,13 +797,15 @@ class MujocoBackend:
             self._id_data = mujoco.MjData(mid)
         m, d, L = self._id_model, self._id_data, self.layout
         G, Kc, A, J = q.shape
-        dof = L.arm_dof.ravel()
-        qpos_idx = L.arm_qpos.ravel()
-        tau = np.empty((G, Kc, A * J))
+        mask = self._mask
+        dof = L.arm_dof[mask]
+        qpos_idx = L.arm_qpos[mask]
+        n = dof.size
+        tau = np.empty((G, Kc, n))
         q0 = self._template[1:1 + m.nq]
-        qf = q.reshape(G, Kc, A * J)
-        qdf = qd.reshape(G, Kc, A * J)
-        qddf = qdd.reshape(G, Kc, A * J)
+        qf = q[:, :, mask]
+        qdf = qd[:, :, mask]
+        qddf = qdd[:, :, mask]
         d.qpos[:] = q0
         d.qvel[:] = 0.0
         d.qacc[:] = 0.0
@@ -778,7 +816,11 @@ class MujocoBackend:
                 d.qacc[dof] = qddf[g, k]
                 mujoco.mj_inverse(m, d)
                 tau[g, k] = d.qfrc_inverse[dof]
-        return tau.reshape(G, Kc, A, J)
+        if n == A * J:
+            return tau.reshape(G, Kc, A, J)
+        out = np.zeros((G, Kc, A, J))
+        out[:, :, mask] = tau
+        return out
 
     def _weld_models(self, t: NDArray, q: NDArray, n_phys: int,
                      close_at: Mapping[int, float] | None = None) -> tuple[list, NDArray]:
@@ -803,7 +845,8 @@ class MujocoBackend:
                 eq = L.weld_eq[(a, g.obj)]
                 gi = int(np.argmin(np.abs(t - t_grasp)))
                 d.qpos[:] = self._template[1:1 + m.nq]
-                d.qpos[L.arm_qpos[a]] = official_to_asset(q[k, gi, a])
+                n = L.n_joints[a]
+                d.qpos[L.arm_qpos[a, :n]] = q[k, gi, a, :n] - L.joint_offset[a, :n]
                 mujoco.mj_kinematics(m, d)
                 o = obj_index[g.obj]
                 p_obj, q_obj = self._obj_init_pos[o], self._obj_init_quat[o]
@@ -833,7 +876,7 @@ class MujocoBackend:
         bad = ~np.all(np.isfinite(sens), axis=1)
         clock = sens[:, L.sens_clock]
         bad |= np.abs(clock - np.arange(n) * dt) > 0.5 * dt
-        speed = np.abs(sens[:, L.sens_joint_vel.ravel()]).max(axis=1)
+        speed = np.abs(sens[:, L.sens_joint_vel[self._mask]]).max(axis=1)
         bad |= ~(speed <= self.config.max_joint_speed)
         if len(L.object_names):
             travel = np.linalg.norm(sens[:, L.sens_object_pos] - self._obj_init_pos[None], axis=-1)
@@ -865,3 +908,20 @@ def _same_layout(a: SceneLayout, b: SceneLayout) -> bool:
         elif x != y:
             return False
     return True
+
+
+def _arm_limits(rig: Any, n_arms: int) -> tuple[Any, ...]:
+    """One :class:`~dereps.robots.joint_limits.JointLimits` per arm (the rig's for Pandas)."""
+    per_arm = getattr(rig, "arm_limits", None)
+    if per_arm is not None:
+        return tuple(per_arm)
+    return (rig.limits,) * n_arms
+
+
+def _padded_q_init(rig: Any, L: SceneLayout) -> NDArray[np.float64]:
+    """The arms' initial postures, shape (A, J) rad, NaN padding."""
+    out = np.full((L.n_arms, L.max_joints), np.nan)
+    for a, arm in enumerate(rig.arms):
+        q = np.asarray(arm.q_init, dtype=float)
+        out[a, :q.size] = q
+    return out

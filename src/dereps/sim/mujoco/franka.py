@@ -71,7 +71,7 @@ from dereps.errors import BackendError, ConfigError, InvalidInputError
 from dereps.robots.joint_limits import PANDA, JointLimits
 from dereps.rotations import quat_from_axis_angle, quat_multiply, quat_normalize
 
-__all__ = ["ASSET_JOINT_OFFSET", "N_ARM_JOINTS", "FINGER_OPEN", "ServoGains", "official_to_asset", "asset_to_official", "franka_asset_dir", "franka_arm_spec", "require_panda_rig"]
+__all__ = ["ASSET_JOINT_OFFSET", "N_ARM_JOINTS", "FINGER_OPEN", "ServoGains", "official_to_asset", "asset_to_official", "franka_asset_dir", "franka_arm_spec"]
 
 N_ARM_JOINTS = 7
 #: Joint offset between the official Franka DH zero and the asset zero, rad:
@@ -285,6 +285,38 @@ _PID_INPUT = int(mujoco.mjtCtrlInput.mjINPUT_POS | mujoco.mjtCtrlInput.mjINPUT_V
                  | mujoco.mjtCtrlInput.mjINPUT_FF)
 
 
+def servo_joint(joint: Any, name: str, lo: float, hi: float, armature: float) -> None:
+    """Make ``joint`` a servo-driven arm joint: renamed, ranged, no damping or friction, armature.
+
+    The servo (:func:`add_joint_servo`) damps; the model's own damping and
+    friction loss would add to it.
+    """
+    joint.name = name
+    joint.range = [lo, hi]
+    joint.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+    joint.damping = [0.0, 0.0, 0.0]
+    joint.frictionloss = 0.0
+    joint.armature = armature
+
+
+def add_joint_servo(spec: mujoco.MjSpec, joint: str, kp: float, kv: float, lo: float, hi: float,
+                    qd_max: float, tau_max: float) -> None:
+    """Add the ``pid`` servo of one arm joint (named as the joint), inputs ``[q_ref, qd_ref, tau_ff]``.
+
+    ``tau = kp (q_ref - q) + kv (qd_ref - qd) + tau_ff`` clipped to
+    ``tau_max`` N m; the position setpoint is limited to ``[lo, hi]`` rad,
+    the velocity setpoint to twice ``qd_max`` rad/s.
+    """
+    act = spec.add_actuator(name=joint, target=joint, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+    act.set_to_pid(kp=kp, kv=kv, ctrlspec=_PID_INPUT)
+    act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+    act.ctrlrange = [lo, hi]
+    act.velrange = [-2.0 * qd_max, 2.0 * qd_max]
+    act.ffrange = [-tau_max, tau_max]
+    act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+    act.forcerange = [-tau_max, tau_max]
+
+
 def franka_arm_spec(
     gains: ServoGains | None = None,
     pad_solref: tuple[float, float] = (0.01, 1.0),
@@ -330,13 +362,8 @@ def franka_arm_spec(
     lo = limits.q_min - ASSET_JOINT_OFFSET
     hi = limits.q_max - ASSET_JOINT_OFFSET
     for i in range(N_ARM_JOINTS):
-        j = spec.joint(f"robot:panda0_joint{i + 1}")
-        j.name = f"joint{i + 1}"
-        j.range = [lo[i], hi[i]]
-        j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
-        j.damping = [0.0, 0.0, 0.0]
-        j.frictionloss = 0.0
-        j.armature = gains.armature
+        servo_joint(spec.joint(f"robot:panda0_joint{i + 1}"), f"joint{i + 1}", lo[i], hi[i],
+                    gains.armature)
     for old, new in (("robot:panda0_finger_joint1", "finger_left"),
                      ("robot:panda0_finger_joint2", "finger_right")):
         j = spec.joint(old)
@@ -374,15 +401,8 @@ def franka_arm_spec(
 
     qd_max = limits.qd_max
     for i in range(N_ARM_JOINTS):
-        act = spec.add_actuator(name=f"joint{i + 1}", target=f"joint{i + 1}",
-                                trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        act.set_to_pid(kp=gains.kp[i], kv=gains.kv[i], ctrlspec=_PID_INPUT)
-        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        act.ctrlrange = [lo[i], hi[i]]
-        act.velrange = [-2.0 * qd_max[i], 2.0 * qd_max[i]]
-        act.ffrange = [-gains.tau_max[i], gains.tau_max[i]]
-        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        act.forcerange = [-gains.tau_max[i], gains.tau_max[i]]
+        add_joint_servo(spec, f"joint{i + 1}", gains.kp[i], gains.kv[i], lo[i], hi[i], qd_max[i],
+                        gains.tau_max[i])
     for name in ("finger_left", "finger_right"):
         act = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         act.set_to_position(kp=gains.finger_kp)
@@ -392,24 +412,3 @@ def franka_arm_spec(
         act.forcerange = [-gains.grasp_force, gains.grasp_force]
     return spec
 
-
-# --------------------------------------------------------------------------- the scene
-
-
-
-def require_panda_rig(rig: Any, what: str = "the MuJoCo scene") -> None:
-    """Refuse a rig with an arm that is not a Panda: the MuJoCo scene builds Pandas only.
-
-    Raises
-    ------
-    BackendError
-        Naming the arms and their models, issue 26 and the kinematic backend,
-        which runs any arm.
-    """
-    other = [f"{a.name} ({a.model_name})" for a in getattr(rig, "arms", ())
-             if getattr(a, "model", None) is not None]
-    if other:
-        raise BackendError(
-            f"{what} builds Franka Pandas only, and this rig has {', '.join(other)}: MuJoCo "
-            "scenes from other arm models are the open half of issue 26 (\"Bring your own "
-            "arm\"); run it on the kinematic backend (--backend kinematic)")

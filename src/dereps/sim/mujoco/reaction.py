@@ -83,17 +83,19 @@ def predict_base_motion(
     A = L.n_arms
     if t.ndim != 1 or t.size < 2 or not np.all(np.diff(t) > 0):
         raise InvalidInputError(f"time must be increasing, shape (G,) with G >= 2, got {t.shape}")
-    if qa.shape != (states.shape[0], t.size, A, 7) or not np.all(np.isfinite(qa)):
-        raise InvalidInputError(f"q_asset must be finite with shape (K, G, A, 7) = "
-                                f"({states.shape[0]}, {t.size}, {A}, 7), got {qa.shape}")
+    J = L.max_joints
+    if qa.shape != (states.shape[0], t.size, A, J) or not np.all(np.isfinite(qa)):
+        raise InvalidInputError(f"q_asset must be finite with shape (K, G, A, J) = "
+                                f"({states.shape[0]}, {t.size}, {A}, {J}), got {qa.shape}")
     if not (isinstance(substeps, int | np.integer) and substeps >= 1):
         raise InvalidInputError(f"substeps must be a positive integer, got {substeps!r}")
     K, G = qa.shape[:2]
     d = mujoco.MjData(model)
     M = np.zeros((model.nv, model.nv))
     bd = np.arange(L.base_dof, L.base_dof + 6)
-    ad = np.asarray(L.arm_dof).ravel()
-    aq = np.asarray(L.arm_qpos).ravel()
+    mask = L.joint_mask  # (A, J): the padding of an arm with fewer joints is ignored
+    ad = np.asarray(L.arm_dof)[mask]
+    aq = np.asarray(L.arm_qpos)[mask]
     sl = slice(L.base_qpos, L.base_qpos + 7)
     pos = np.empty((K, G, 3))
     quat = np.empty((K, G, 4))
@@ -103,9 +105,9 @@ def predict_base_motion(
         pos[k, 0], quat[k, 0] = d.qpos[sl][:3], d.qpos[sl][3:]
         for g in range(G - 1):
             h = t[g + 1] - t[g]
-            qd = ((qa[k, g + 1] - qa[k, g]) / h).ravel()  # (7A,) rad/s, constant on the interval
+            qd = ((qa[k, g + 1] - qa[k, g]) / h)[mask]  # (n,) rad/s, constant on the interval
             for s in range(substeps):
-                d.qpos[aq] = (qa[k, g] + (qa[k, g + 1] - qa[k, g]) * (s + 0.5) / substeps).ravel()
+                d.qpos[aq] = (qa[k, g] + (qa[k, g + 1] - qa[k, g]) * (s + 0.5) / substeps)[mask]
                 mujoco.mj_kinematics(model, d)
                 mujoco.mj_comPos(model, d)
                 mujoco.mj_crb(model, d)

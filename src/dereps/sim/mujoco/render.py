@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 
 from dereps.atomic import atomic_path, atomic_write_bytes
 from dereps.errors import BackendError, InvalidInputError, UnknownNameError
-from dereps.sim.mujoco.scene import FINGER_OPEN, SceneLayout, official_to_asset
+from dereps.sim.mujoco.scene import FINGER_OPEN, SceneLayout
 from dereps.sim.rollout import Rollout
 
 __all__ = ["Renderer", "render_frame", "save_png", "save_video", "qpos_from_rollout",
@@ -200,7 +200,9 @@ def qpos_from_rollout(
         raise InvalidInputError(f"sample {sample} out of range [0, {rollout.n_samples})")
     qpos = np.array(model.qpos0 if base_qpos is None else base_qpos, dtype=float)
     for a in range(layout.n_arms):
-        qpos[layout.arm_qpos[a]] = official_to_asset(rollout.joint_pos[sample, step, a])
+        n = layout.n_joints[a]
+        qpos[layout.arm_qpos[a, :n]] = (rollout.joint_pos[sample, step, a, :n]
+                                        - layout.joint_offset[a, :n])  # asset angles
     fingers = rollout.info.get("finger_pos") if isinstance(rollout.info, dict) else None
     if fingers is not None:
         qpos[layout.finger_qpos] = np.asarray(fingers)[sample, step]

@@ -5,13 +5,15 @@ file is written.  The pieces, one concept a module:
 
 * :mod:`dereps.sim.mujoco.franka`: the Franka Panda asset, adapted (joint
   zeros, exact link frames, the TCP, finger pads, servos):
-  :func:`franka_arm_spec`, :class:`ServoGains`, :func:`official_to_asset`,
-  :func:`require_panda_rig`;
+  :func:`franka_arm_spec`, :class:`ServoGains`, :func:`official_to_asset`;
+* :mod:`dereps.sim.mujoco.model_arm`: any other arm from its own MJCF/URDF,
+  with the Panda's servos and :mod:`dereps.sim.mujoco.hand` (the Franka
+  Hand as a tool of its own) on its flange: :func:`model_arm_spec`;
 * :mod:`dereps.sim.mujoco.options`: :class:`SceneOptions`, the grasp modes;
 * :mod:`dereps.sim.mujoco.layout`: :class:`SceneLayout`, :func:`index_model`
   (where each quantity lives in ``qpos``, ``ctrl`` and ``sensordata``);
-* this module: :func:`build_spec` (one copy of the arm per rig arm, at its
-  base pose, plus the task's boxes, pedestals, welds and cameras) and
+* this module: :func:`build_spec` (one arm spec per rig arm, at its base
+  pose, plus the task's boxes, pedestals, welds and cameras) and
   :func:`build_model` (compile and index).
 
 Every name of the pieces is importable from here too.
@@ -28,7 +30,7 @@ from numpy.typing import NDArray
 
 from dereps.errors import BackendError, InvalidInputError, UnknownNameError
 from dereps.robots.joint_limits import PANDA
-from dereps.rotations import quat_normalize, quat_to_matrix
+from dereps.rotations import quat_multiply, quat_normalize, quat_to_matrix
 from dereps.sim.mujoco.franka import (  # noqa: F401 - re-exported: the scene's names, one place
     _FLANGE_D,
     _HAND_YAW,
@@ -46,9 +48,10 @@ from dereps.sim.mujoco.franka import (  # noqa: F401 - re-exported: the scene's 
     franka_arm_spec,
     franka_asset_dir,
     official_to_asset,
-    require_panda_rig,
 )
+from dereps.sim.mujoco.hand import hand_body_name
 from dereps.sim.mujoco.layout import SceneLayout, index_model
+from dereps.sim.mujoco.model_arm import model_arm_base, model_arm_spec
 from dereps.sim.mujoco.options import GRASP_MODES, SceneOptions
 from dereps.sim.scene import BoxObject, Scene
 
@@ -60,12 +63,12 @@ __all__ = [
     "asset_to_official",
     "franka_asset_dir",
     "franka_arm_spec",
-    "require_panda_rig",
     "ServoGains",
     "SceneOptions",
     "SceneLayout",
     "build_spec",
     "build_model",
+    "hand_body_name",
     "index_model",
     "GRASP_MODES",
 ]
@@ -164,6 +167,11 @@ def _look_at_xyaxes(pos: NDArray, target: NDArray) -> list[float]:
 
 
 
+def _arm_models(rig: Any, n: int) -> list[Any]:
+    """Each arm's :class:`~dereps.robots.arm_model.ArmModel`, None for a Panda."""
+    return [getattr(a, "model", None) for a in getattr(rig, "arms", [None] * n)]
+
+
 def build_spec(rig: Any, scene: Scene, options: SceneOptions | None = None) -> mujoco.MjSpec:
     """Assemble the full scene spec: arms, optional floating base, objects, pedestals, cameras.
 
@@ -187,10 +195,11 @@ def build_spec(rig: Any, scene: Scene, options: SceneOptions | None = None) -> m
     InvalidInputError
         Bad rig or scene (shapes, names, grasp indices).
     BackendError
-        Assets missing; an arm that is not a Panda (:func:`require_panda_rig`).
+        Assets missing.
+    ConfigError
+        An arm model the scene cannot build (:func:`~dereps.sim.mujoco.model_arm.model_arm_spec`).
     """
     options = options or SceneOptions()
-    require_panda_rig(rig)
     arms, base_pos, base_quat, floating = _rig_arrays(rig)
     _validate_scene(scene, len(arms))
 
@@ -260,12 +269,27 @@ def build_spec(rig: Any, scene: Scene, options: SceneOptions | None = None) -> m
 
     # ---- arms
     pad_solref = options.pad_solref or (2.0 * options.timestep, 1.0)
-    arm_spec = franka_arm_spec(options.gains, pad_solref, options.pad_solimp,
-                               getattr(rig, "limits", PANDA))
+    models = _arm_models(rig, len(arms))
+    panda_spec: mujoco.MjSpec | None = None
+    arm_bodies: list[list[str]] = []  # each arm's bodies (self-collision exclusions)
     for i, (_, pos, quat) in enumerate(arms):
-        frame = base.add_frame(pos=pos, quat=quat_normalize(quat))
+        model = models[i]
+        if model is None:  # a Panda: the adapted Franka asset
+            if panda_spec is None:
+                panda_spec = franka_arm_spec(options.gains, pad_solref, options.pad_solimp,
+                                             getattr(rig, "limits", PANDA))
+            arm_spec = panda_spec.copy()
+            arm_bodies.append([f"link{k}" for k in range(8)] + ["left_finger", "right_finger"])
+            frame = base.add_frame(pos=pos, quat=quat_normalize(quat))
+        else:  # any other arm: its own model file, the Panda's actuation and hand
+            arm_spec = model_arm_spec(model, options.gains, pad_solref, options.pad_solimp)
+            arm_bodies.append([b.name for b in arm_spec.bodies if b.name != "world"])
+            p_w, q_w = model_arm_base(model)  # the file's world in the arm's base frame
+            q_m = quat_normalize(quat)
+            frame = base.add_frame(pos=pos + quat_to_matrix(q_m) @ p_w,
+                                   quat=quat_normalize(quat_multiply(q_m, q_w)))
         # attach a whole copy of the arm spec: bodies, actuators, defaults, meshes
-        spec.attach(arm_spec.copy(), prefix=f"arm{i}/", frame=frame)
+        spec.attach(arm_spec, prefix=f"arm{i}/", frame=frame)
 
     # ---- objects
     fric = list(options.friction)
@@ -318,7 +342,7 @@ def build_spec(rig: Any, scene: Scene, options: SceneOptions | None = None) -> m
             eq = spec.add_equality(name=f"weld/arm{int(g.arm)}/{g.obj}")
             eq.type = mujoco.mjtEq.mjEQ_WELD
             eq.objtype = mujoco.mjtObj.mjOBJ_BODY
-            eq.name1 = f"arm{int(g.arm)}/link7"
+            eq.name1 = f"arm{int(g.arm)}/{hand_body_name(models[int(g.arm)])}"
             eq.name2 = g.obj
             eq.active = False
             # explicit data: the MjSpec default is not an identity relative pose
@@ -330,8 +354,7 @@ def build_spec(rig: Any, scene: Scene, options: SceneOptions | None = None) -> m
 
     # ---- self-collision exclusions within each arm
     if not options.self_collision:
-        links = [f"link{i}" for i in range(8)] + ["left_finger", "right_finger"]
-        for i in range(len(arms)):
+        for i, links in enumerate(arm_bodies):
             for a in range(len(links)):
                 for b in range(a + 1, len(links)):
                     spec.add_exclude(bodyname1=f"arm{i}/{links[a]}", bodyname2=f"arm{i}/{links[b]}")
@@ -344,10 +367,11 @@ def build_spec(rig: Any, scene: Scene, options: SceneOptions | None = None) -> m
                         objname=f"arm{i}/tcp")
         spec.add_sensor(name=f"arm{i}/tcp_quat", type=S.mjSENS_FRAMEQUAT, objtype=O.mjOBJ_SITE,
                         objname=f"arm{i}/tcp")
-        for j in range(N_ARM_JOINTS):
+        n_joints = N_ARM_JOINTS if models[i] is None else models[i].n_joints
+        for j in range(n_joints):
             spec.add_sensor(name=f"arm{i}/q{j + 1}", type=S.mjSENS_JOINTPOS, objtype=O.mjOBJ_JOINT,
                             objname=f"arm{i}/joint{j + 1}")
-        for j in range(N_ARM_JOINTS):
+        for j in range(n_joints):
             spec.add_sensor(name=f"arm{i}/qd{j + 1}", type=S.mjSENS_JOINTVEL, objtype=O.mjOBJ_JOINT,
                             objname=f"arm{i}/joint{j + 1}")
         for f in ("finger_left", "finger_right"):
