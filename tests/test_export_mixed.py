@@ -129,3 +129,24 @@ def test_the_home_posture_of_a_mixed_rig() -> None:
     np.testing.assert_array_equal(parse_home("ready", np.zeros((2, 7))), np.tile(READY, (2, 1)))
     with pytest.raises(ConfigError, match=r"7 \(or 14, one posture per arm\)"):
         parse_home("1, 2", np.zeros((2, 7)))
+
+
+def test_the_mixed_export_replays_on_mujoco_with_each_arms_joints(exported: Path) -> None:
+    """``dereps replay`` of a mixed export: each arm's own joint count, NaN padding, the run's grips.
+
+    The skill was learned on the kinematic backend, so MuJoCo's contacts need
+    not meet the thresholds; what must hold is the plumbing: the UR5e's 6
+    joints replayed as exported (the padding column NaN) and both grippers
+    reaching their parts.
+    """
+    from dereps.replay import replay_export
+
+    rep = replay_export(exported)
+    assert rep.joint_pos.shape[1:] == (2, 7)
+    assert np.all(np.isnan(rep.joint_pos[:, 1, 6])) and np.all(np.isfinite(rep.joint_pos[:, 0]))
+    assert np.all(np.isfinite(rep.joint_pos[:, 1, :6]))
+    assert rep.failure == ""
+    # both TCPs reach their grasp points within the grasps' 20 mm tolerance (MuJoCo's servo
+    # lag and the fingers' contact with the part make it a few mm, not the kinematic 0)
+    assert rep.metrics["grip_error_arm0_m"] < 0.02 and rep.metrics["grip_error_arm1_m"] < 0.02
+    assert np.all(np.isnan(rep.rollout.joint_pos[0, :, 1, 6]))

@@ -62,8 +62,9 @@ class ReplayResult:
         When each arm's gripper closed, s of the skill's clock.
     time : ndarray, shape (G,)
         The task's command grid, s.
-    joint_pos : ndarray, shape (G, A, 7)
-        The joint setpoints replayed, rad.
+    joint_pos : ndarray, shape (G, A, J)
+        The joint setpoints replayed, rad (``J`` the largest joint count of
+        an arm; NaN in the padding of an arm with fewer joints).
     rollout : dereps.sim.rollout.Rollout
         The MuJoCo rollout (one sample).
     """
@@ -101,7 +102,7 @@ def _seconds(tfs: Any, where: str) -> float:
 
 
 def _arm_trajectory(path: Path, names: list[str]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``time_from_start`` (N,) s and positions (N, 7) rad of one arm's JointTrajectory JSON."""
+    """``time_from_start`` (N,) s and positions (N, n) rad of one arm's JointTrajectory JSON (n joints)."""
     msg = _read_json(path)
     if not isinstance(msg, dict) or msg.get("joint_names") != names:
         got = msg.get("joint_names") if isinstance(msg, dict) else type(msg).__name__
@@ -112,9 +113,10 @@ def _arm_trajectory(path: Path, names: list[str]) -> tuple[NDArray[np.float64], 
         q = np.array([p["positions"] for p in points], dtype=float)
     except (KeyError, TypeError, ValueError) as exc:
         raise ExportFileError(f"{path}: not a JointTrajectory with positions ({exc})") from None
-    if q.ndim != 2 or q.shape[1] != 7 or t.size < 4 or np.any(np.diff(t) <= 0) \
+    n = len(names)
+    if q.ndim != 2 or q.shape[1] != n or t.size < 4 or np.any(np.diff(t) <= 0) \
             or not np.all(np.isfinite(q)):
-        raise ExportFileError(f"{path}: expected >= 4 points of 7 finite positions at increasing "
+        raise ExportFileError(f"{path}: expected >= 4 points of {n} finite positions at increasing "
                               f"times, got positions of shape {q.shape}")
     return t, q
 
@@ -194,7 +196,12 @@ def replay_export(export_dir: str | Path, name: str = "mean", *, nthread: int | 
     for a, (ta, _) in zip(arm_names, per_arm, strict=True):
         if ta.shape != t.shape or np.max(np.abs(ta - t)) > 1e-9:
             raise ExportFileError(f"{name}_{a}.json has other times than {name}_{arm_names[0]}.json")
-    q = np.stack([qa for _, qa in per_arm], axis=1)  # (N, A, 7)
+    J = max(qa.shape[1] for _, qa in per_arm)
+    q = np.zeros((t.size, len(per_arm), J))  # (N, A, J), zero padding for the spline below
+    mask = np.zeros((len(per_arm), J), dtype=bool)
+    for i, (_, qa) in enumerate(per_arm):
+        q[:, i, :qa.shape[1]] = qa
+        mask[i, :qa.shape[1]] = True
     t_csv, s_csv = _skill_time(out / f"{name}.csv")
     if t_csv.shape != t.shape or np.max(np.abs(t_csv - t)) > 1e-6:
         raise ExportFileError(f"{name}.csv and {name}_{arm_names[0]}.json have other times")
@@ -205,8 +212,9 @@ def replay_export(export_dir: str | Path, name: str = "mean", *, nthread: int | 
         raise ExportFileError(f"{name}.csv: skill_time does not increase after the home segment")
     grid = np.asarray(task.time, dtype=float)
     t_grid = np.interp(grid, sp, tp)  # the task's instants on the exported clock
-    q_grid = CubicSpline(tp, qp, axis=0, bc_type="not-a-knot")(t_grid)  # (G, A, 7)
+    q_grid = CubicSpline(tp, qp, axis=0, bc_type="not-a-knot")(t_grid)  # (G, A, J)
     q_grid[0], q_grid[-1] = qp[0], qp[-1]
+    q_grid[:, ~mask] = np.nan  # the padding of an arm with fewer joints
 
     timeline = _read_json(out / f"{name}_gripper.json")
     grip: dict[int, float] = {}
