@@ -202,7 +202,27 @@ def build_spec(rig: Any, scene: Scene, options: SceneOptions | None = None) -> m
     options = options or SceneOptions()
     arms, base_pos, base_quat, floating = _rig_arrays(rig)
     _validate_scene(scene, len(arms))
+    in_space = floating is not None or bool(getattr(rig, "in_space", False))
+    gravity = (np.asarray(options.gravity, dtype=float) if options.gravity is not None
+               else np.zeros(3) if in_space else np.array([0.0, 0.0, -9.81]))
+    spec = _new_spec(options, gravity)
+    _add_stage(spec, options, gravity)
+    base = _add_base(spec, base_pos, base_quat, floating)
+    models = _arm_models(rig, len(arms))
+    arm_bodies = _add_arms(spec, base, arms, models, rig, options)
+    _add_objects(spec, scene, options)
+    _add_pedestals(spec, scene, options, gravity)
+    if options.grasp_mode == "weld":
+        _add_welds(spec, scene, models)
+    if not options.self_collision:
+        _exclude_self_collisions(spec, arm_bodies)
+    _add_sensors(spec, scene, models)
+    _add_cameras(spec, rig, arms, base_pos, base_quat, floating)
+    return spec
 
+
+def _new_spec(options: SceneOptions, gravity: NDArray) -> mujoco.MjSpec:
+    """An empty spec with the scene's physics and visual options."""
     spec = mujoco.MjSpec()
     spec.modelname = "dereps_scene"
     spec.compiler.degree = False
@@ -218,9 +238,6 @@ def build_spec(rig: Any, scene: Scene, options: SceneOptions | None = None) -> m
                 else mujoco.mjtCone.mjCONE_PYRAMIDAL)
     opt.impratio = options.impratio
     opt.noslip_iterations = options.noslip_iterations
-    in_space = floating is not None or bool(getattr(rig, "in_space", False))
-    gravity = (np.asarray(options.gravity, dtype=float) if options.gravity is not None
-               else np.zeros(3) if in_space else np.array([0.0, 0.0, -9.81]))
     opt.gravity = gravity
     spec.visual.global_.offwidth = int(options.offscreen_size[0])
     spec.visual.global_.offheight = int(options.offscreen_size[1])
@@ -229,7 +246,11 @@ def build_spec(rig: Any, scene: Scene, options: SceneOptions | None = None) -> m
     spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]
     spec.stat.extent = 2.0
     spec.stat.center = [0.4, 0.0, 0.3]
+    return spec
 
+
+def _add_stage(spec: mujoco.MjSpec, options: SceneOptions, gravity: NDArray) -> None:
+    """Sky, lights and (under gravity, or when asked) the floor."""
     world = spec.worldbody
     spec.add_texture(name="skybox", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
                      builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
@@ -248,7 +269,10 @@ def build_spec(rig: Any, scene: Scene, options: SceneOptions | None = None) -> m
         world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[4.0, 4.0, 0.05],
                        material="grid", contype=1, conaffinity=1, friction=[1.0, 0.005, 0.0001])
 
-    # ---- base
+
+def _add_base(spec: mujoco.MjSpec, base_pos: NDArray, base_quat: NDArray, floating: Any) -> Any:
+    """The rig's base body: fixed, or a free-floating box (the spacecraft)."""
+    world = spec.worldbody
     base = world.add_body(name="base", pos=base_pos, quat=base_quat)
     if floating is not None:
         half = np.asarray(floating.half_size, dtype=float)
@@ -266,10 +290,13 @@ def build_spec(rig: Any, scene: Scene, options: SceneOptions | None = None) -> m
         base.add_geom(name="base/hull", type=mujoco.mjtGeom.mjGEOM_BOX, size=half,
                       rgba=[0.62, 0.66, 0.72, 1.0], contype=1, conaffinity=1, mass=0.0,
                       density=0.0)
+    return base
 
-    # ---- arms
+
+def _add_arms(spec: mujoco.MjSpec, base: Any, arms: list, models: list, rig: Any,
+              options: SceneOptions) -> list[list[str]]:
+    """One arm spec per rig arm at its mount (prefix ``armI/``); each arm's body names."""
     pad_solref = options.pad_solref or (2.0 * options.timestep, 1.0)
-    models = _arm_models(rig, len(arms))
     panda_spec: mujoco.MjSpec | None = None
     arm_bodies: list[list[str]] = []  # each arm's bodies (self-collision exclusions)
     for i, (_, pos, quat) in enumerate(arms):
@@ -290,8 +317,12 @@ def build_spec(rig: Any, scene: Scene, options: SceneOptions | None = None) -> m
                                    quat=quat_normalize(quat_multiply(q_m, q_w)))
         # attach a whole copy of the arm spec: bodies, actuators, defaults, meshes
         spec.attach(arm_spec, prefix=f"arm{i}/", frame=frame)
+    return arm_bodies
 
-    # ---- objects
+
+def _add_objects(spec: mujoco.MjSpec, scene: Scene, options: SceneOptions) -> None:
+    """The task's objects: free bodies of boxes."""
+    world = spec.worldbody
     fric = list(options.friction)
     obj_solref = options.object_solref or (2.0 * options.timestep, 1.0)
     for obj in scene.objects:
@@ -306,7 +337,13 @@ def build_spec(rig: Any, scene: Scene, options: SceneOptions | None = None) -> m
                           friction=fric, condim=options.condim, contype=1, conaffinity=1,
                           solref=list(obj_solref), solimp=list(options.object_solimp))
 
-    # ---- pedestals
+
+def _add_pedestals(spec: mujoco.MjSpec, scene: Scene, options: SceneOptions,
+                   gravity: NDArray) -> None:
+    """A pedestal under each supported object, from the floor to its bottom."""
+    world = spec.worldbody
+    fric = list(options.friction)
+    obj_solref = options.object_solref or (2.0 * options.timestep, 1.0)
     if options.supports is True and not np.any(gravity != 0):
         supported = set()  # zero gravity (a space rig): objects float where they are put
     elif options.supports is True:
@@ -336,33 +373,37 @@ def build_spec(rig: Any, scene: Scene, options: SceneOptions | None = None) -> m
                      friction=fric, contype=1, conaffinity=1,
                      solref=list(obj_solref), solimp=list(options.object_solimp))
 
-    # ---- welds (inactive; activated by the backend at grasp time)
-    if options.grasp_mode == "weld":
-        for g in scene.grasps:
-            eq = spec.add_equality(name=f"weld/arm{int(g.arm)}/{g.obj}")
-            eq.type = mujoco.mjtEq.mjEQ_WELD
-            eq.objtype = mujoco.mjtObj.mjOBJ_BODY
-            eq.name1 = f"arm{int(g.arm)}/{hand_body_name(models[int(g.arm)])}"
-            eq.name2 = g.obj
-            eq.active = False
-            # explicit data: the MjSpec default is not an identity relative pose
-            data = np.zeros(mujoco.mjNEQDATA)
-            data[6] = 1.0  # relpose quaternion w
-            data[10] = 1.0  # torquescale
-            eq.data = data
-            eq.solref = [0.01, 1.0]
 
-    # ---- self-collision exclusions within each arm
-    if not options.self_collision:
-        for i, links in enumerate(arm_bodies):
-            for a in range(len(links)):
-                for b in range(a + 1, len(links)):
-                    spec.add_exclude(bodyname1=f"arm{i}/{links[a]}", bodyname2=f"arm{i}/{links[b]}")
+def _add_welds(spec: mujoco.MjSpec, scene: Scene, models: list) -> None:
+    """One inactive weld per grasp (the backend activates it at grasp time)."""
+    for g in scene.grasps:
+        eq = spec.add_equality(name=f"weld/arm{int(g.arm)}/{g.obj}")
+        eq.type = mujoco.mjtEq.mjEQ_WELD
+        eq.objtype = mujoco.mjtObj.mjOBJ_BODY
+        eq.name1 = f"arm{int(g.arm)}/{hand_body_name(models[int(g.arm)])}"
+        eq.name2 = g.obj
+        eq.active = False
+        # explicit data: the MjSpec default is not an identity relative pose
+        data = np.zeros(mujoco.mjNEQDATA)
+        data[6] = 1.0  # relpose quaternion w
+        data[10] = 1.0  # torquescale
+        eq.data = data
+        eq.solref = [0.01, 1.0]
 
-    # ---- sensors
+
+def _exclude_self_collisions(spec: mujoco.MjSpec, arm_bodies: list[list[str]]) -> None:
+    """No contacts between the bodies of one arm (its links and hand)."""
+    for i, links in enumerate(arm_bodies):
+        for a in range(len(links)):
+            for b in range(a + 1, len(links)):
+                spec.add_exclude(bodyname1=f"arm{i}/{links[a]}", bodyname2=f"arm{i}/{links[b]}")
+
+
+def _add_sensors(spec: mujoco.MjSpec, scene: Scene, models: list) -> None:
+    """TCP poses, joint angles and speeds, fingers, object and base poses, the clock."""
     S = mujoco.mjtSensor
     O = mujoco.mjtObj
-    for i in range(len(arms)):
+    for i in range(len(models)):
         spec.add_sensor(name=f"arm{i}/tcp_pos", type=S.mjSENS_FRAMEPOS, objtype=O.mjOBJ_SITE,
                         objname=f"arm{i}/tcp")
         spec.add_sensor(name=f"arm{i}/tcp_quat", type=S.mjSENS_FRAMEQUAT, objtype=O.mjOBJ_SITE,
@@ -387,7 +428,11 @@ def build_spec(rig: Any, scene: Scene, options: SceneOptions | None = None) -> m
     spec.add_sensor(name="base/quat", type=S.mjSENS_FRAMEQUAT, objtype=O.mjOBJ_XBODY, objname="base")
     spec.add_sensor(name="clock", type=S.mjSENS_CLOCK)
 
-    # ---- cameras (fixed, looking at the workspace in front of the arms)
+
+def _add_cameras(spec: mujoco.MjSpec, rig: Any, arms: list, base_pos: NDArray, base_quat: NDArray,
+                 floating: Any) -> None:
+    """Fixed cameras looking at the workspace in front of the arms."""
+    world = spec.worldbody
     R = quat_to_matrix(base_quat)
     mounts = np.array([base_pos + R @ p for _, p, _ in arms])
     clouds = [mounts]
@@ -419,7 +464,6 @@ def build_spec(rig: Any, scene: Scene, options: SceneOptions | None = None) -> m
     }
     for name, pos in views.items():
         world.add_camera(name=name, pos=pos, xyaxes=_look_at_xyaxes(pos, centre), fovy=45.0)
-    return spec
 
 
 
