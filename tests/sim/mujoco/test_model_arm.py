@@ -177,3 +177,35 @@ def test_a_model_in_degrees_is_refused(tmp_path) -> None:
     arm = ArmModel.from_mjcf(xml, ee_body="ee", qd_max=1.0, qdd_max=1.0, qddd_max=10.0)
     with pytest.raises(ConfigError, match="degrees"):
         model_arm_spec(arm)
+
+
+@needs_robosuite
+def test_a_space_rig_with_an_arm_from_its_model_floats_and_predicts_its_reaction() -> None:
+    """A free-floating rig of two Pandas and an xArm 7: the base's predicted reaction to the arms'
+    motion (:func:`~dereps.sim.mujoco.reaction.predict_base_motion`, used to lead the IK) agrees
+    with MuJoCo's, so the padding-free 7-joint xArm and the Pandas are indexed alike."""
+    import dataclasses
+
+    from dereps.sim.mujoco import MujocoBackend
+    from dereps.sim.mujoco.reaction import predict_base_motion
+
+    xarm = builtin_arm("xarm7", tcp_offset=([0.0, 0.0, 0.1034], [1.0, 0.0, 0.0, 0.0]))
+    rig = Rig.space(3)
+    q_x = np.array([0.0, -0.3, 0.0, 0.8, 0.0, 1.1, 0.0])
+    arms = (*rig.arms[:2], dataclasses.replace(rig.arms[2], q_init=q_x, model=xarm))
+    rig = dataclasses.replace(rig, arms=arms)
+    be = MujocoBackend(rig, Scene(), nthread=1)
+    try:
+        G = 21
+        t = np.linspace(0.0, 1.0, G)
+        s = 0.5 * (1 - np.cos(np.pi * t / t[-1]))[:, None, None]
+        q = (rig.q_init + 0.3 * s * np.ones((3, 7)))[None]
+        ro = be.execute_joint_targets(t, q)
+        assert not ro.failed.any()
+        moved = np.linalg.norm(ro.base_pos[0, -1] - ro.base_pos[0, 0])
+        assert moved > 1e-4  # the arms' motion pushes the floating body
+        pos, _ = predict_base_motion(be.model, be.layout, be.initial_state(q[:, 0]), t,
+                                     q - be.layout.joint_offset)
+        assert np.linalg.norm(pos[0, -1] - ro.base_pos[0, -1]) < 0.2 * moved
+    finally:
+        be.close()
