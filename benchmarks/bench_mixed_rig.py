@@ -11,9 +11,9 @@ tracking stages (``info["ik_time_s"]``, ``info["track_time_s"]``), the IK of
 each arm alone (a rig of that arm, its targets only) and the batch with the
 task's reward and metrics (``skill.evaluate``).  The two rigs' runs are
 interleaved (a load on the machine hits both alike); printed are the median
-and, in parentheses, the minimum, ms.  The Panda's IK runs compiled (numba) unless
-``DEREPS_NUMBA=0``; an arm from a model runs ``ArmModel.ik``, numpy only (its
-compiled kernel is not written yet, docs/arms.md).
+and, in parentheses, the minimum, ms.  The IK runs compiled (numba) unless
+``DEREPS_NUMBA=0``: the Panda's ``dereps.robots._panda_numba``, an arm from a model
+``ArmModel.ik``'s ``dereps.robots._chain_numba``.
 
 Single-threaded (BLAS/OpenMP threads pinned to 1 before numpy is imported).
 
@@ -102,7 +102,7 @@ def main() -> None:
             c.run_once()
     print(f"kinematic batch, K = {args.K}, {args.repeats} runs of each rig interleaved, one "
           f"thread, {'compiled (numba)' if numba_enabled() else 'numpy only (DEREPS_NUMBA=0)'} "
-          "Panda IK; ms, median (min)")
+          "IK; ms, median (min)")
     print("| task | arms | G | batch (skill.rollout) | IK | tracking | IK per arm alone | "
           "rollout + reward (skill.evaluate) | failed |")
     print("|---|---|---|---|---|---|---|---|---|")

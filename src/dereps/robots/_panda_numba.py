@@ -192,17 +192,18 @@ def _rot_error_big(q_t, tcp, v):  # pragma: no cover
 def _dls_step(J, u, z, lam2, max_joint, A, L, x, dq):  # pragma: no cover
     """``dq = clip(z + J^T (J J^T + lam2 I)^-1 (u - J z), +-max_joint)``, by Cholesky.
 
-    ``J`` (6, 7), ``u`` (6,), ``z`` (7,); ``A``, ``L`` (6, 6) and ``x`` (6,)
-    are work space; the result goes to ``dq`` (7,).
+    ``J`` (6, nj), ``u`` (6,), ``z`` (nj,); ``A``, ``L`` (6, 6) and ``x`` (6,)
+    are work space; the result goes to ``dq`` (nj,).
     """
+    nj = J.shape[1]
     for i in range(6):
         s = 0.0
-        for k in range(7):
+        for k in range(nj):
             s += J[i, k] * z[k]
         x[i] = u[i] - s
         for j in range(i + 1):
             s = 0.0
-            for k in range(7):
+            for k in range(nj):
                 s += J[i, k] * J[j, k]
             A[i, j] = s
         A[i, i] += lam2
@@ -228,13 +229,103 @@ def _dls_step(J, u, z, lam2, max_joint, A, L, x, dq):  # pragma: no cover
         for k in range(i + 1, 6):
             s -= L[k, i] * x[k]
         x[i] = s / L[i, i]
-    for k in range(7):
+    for k in range(nj):
         s = 0.0
         for i in range(6):
             s += J[i, k] * x[i]
         d = s + z[k]
         d = min(d, max_joint)
         dq[k] = max(d, -max_joint)
+
+
+@njit(cache=True, error_model="numpy")
+def _task_error(p_t, q_t, R_t, tcp, e, v):  # pragma: no cover
+    """The pose error ``e`` (6,) of the TCP frame ``tcp`` against target ``p_t``, ``q_t``/``R_t``.
+
+    Position error, then the rotation error's axis-angle vector (the
+    quaternion route beyond ~148 deg); returns the squared norms of both.
+    """
+    for i in range(3):
+        e[i] = p_t[i] - tcp[3, i]
+    sn, tr = _log_parts(R_t, tcp, v)
+    theta = math.atan2(sn, tr - 1.0)
+    f = theta / max(sn, 1e-300) if sn > 1e-9 else 0.5
+    for i in range(3):
+        e[3 + i] = v[i] * f
+    if tr < -0.7:  # theta > ~148 deg
+        _rot_error_big(q_t, tcp, v)
+        for i in range(3):
+            e[3 + i] = v[i]
+    sq0 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
+    sq1 = e[3] * e[3] + e[4] * e[4] + e[5] * e[5]
+    return sq0, sq1
+
+
+@njit(cache=True, error_model="numpy")
+def _geometric_jacobian(tcp, zs, ps, J):  # pragma: no cover
+    """``J`` (6, nj): the TCP's geometric Jacobian from joint axes ``zs`` and anchors ``ps`` (nj, 3)."""
+    for k in range(J.shape[1]):
+        r0 = tcp[3, 0] - ps[k, 0]
+        r1 = tcp[3, 1] - ps[k, 1]
+        r2 = tcp[3, 2] - ps[k, 2]
+        J[0, k] = zs[k, 1] * r2 - zs[k, 2] * r1
+        J[1, k] = zs[k, 2] * r0 - zs[k, 0] * r2
+        J[2, k] = zs[k, 0] * r1 - zs[k, 1] * r0
+        J[3, k] = zs[k, 0]
+        J[4, k] = zs[k, 1]
+        J[5, k] = zs[k, 2]
+
+
+@njit(cache=True, error_model="numpy")
+def _clamped_step(J, e, z, lam2, max_joint, q, qmin, qmax, A, L, x, u, zk, dq, dq_c, q_new,
+                  hi, lo):  # pragma: no cover
+    """One damped-least-squares update of ``q`` (nj,) in place, within ``[qmin, qmax]``.
+
+    Joints the step would push past a limit go exactly to it and the others
+    re-solve the remaining error; returns whether any joint was clamped.
+    The other arrays are work space.
+    """
+    nj = q.shape[0]
+    _dls_step(J, e, z, lam2, max_joint, A, L, x, dq)
+    clamped = False
+    for j in range(nj):
+        q_new[j] = q[j] + dq[j]
+        hi[j] = q_new[j] > qmax[j]
+        lo[j] = q_new[j] < qmin[j]
+        clamped = clamped or hi[j] or lo[j]
+    if clamped:
+        # clamped joints go exactly to their limit, the others re-solve
+        for j in range(nj):
+            dq_c[j] = (qmax[j] - q[j] if hi[j] else 0.0) + (
+                qmin[j] - q[j] if lo[j] else 0.0
+            )
+        for i in range(6):
+            s = 0.0
+            for k in range(nj):
+                s += J[i, k] * dq_c[k]
+            u[i] = e[i] - s
+        for j in range(nj):
+            keep = 0.0 if (hi[j] or lo[j]) else 1.0
+            for i in range(6):
+                J[i, j] *= keep
+            zk[j] = z[j] * keep
+        _dls_step(J, u, zk, lam2, max_joint, A, L, x, dq)
+        for j in range(nj):
+            q_new[j] = q[j] + (dq[j] + dq_c[j])
+    for j in range(nj):
+        q[j] = min(max(q_new[j], qmin[j]), qmax[j])
+    return clamped
+
+
+@njit(cache=True, error_model="numpy")
+def _residual(p_t, q_t, tcp, R_t, v):  # pragma: no cover
+    """Position (m) and rotation (rad) residual of the TCP frame ``tcp`` against the target."""
+    d0 = p_t[0] - tcp[3, 0]
+    d1 = p_t[1] - tcp[3, 1]
+    d2 = p_t[2] - tcp[3, 2]
+    _quat_matrix(q_t, R_t)
+    sn, tr = _log_parts(R_t, tcp, v)
+    return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), math.atan2(sn, tr - 1.0)
 
 
 @njit(cache=True, error_model="numpy")
@@ -309,19 +400,7 @@ def ik_rows(
             hard = False
             for it in range(n_total):
                 _chain(q, dh_a, dh_d, ca, sa, c_hand, s_hand, d_tcp, zs, ps, tcp)
-                for i in range(3):
-                    e[i] = p_t[r, g, i] - tcp[3, i]
-                sn, tr = _log_parts(R_t, tcp, v)
-                theta = math.atan2(sn, tr - 1.0)
-                f = theta / max(sn, 1e-300) if sn > 1e-9 else 0.5
-                for i in range(3):
-                    e[3 + i] = v[i] * f
-                if tr < -0.7:  # theta > ~148 deg
-                    _rot_error_big(q_t[r, g], tcp, v)
-                    for i in range(3):
-                        e[3 + i] = v[i]
-                sq0 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
-                sq1 = e[3] * e[3] + e[4] * e[4] + e[5] * e[5]
+                sq0, sq1 = _task_error(p_t[r, g], q_t[r, g], R_t, tcp, e, v)
                 if g == 0:
                     if not (sq0 > conv2[0] or sq1 > conv2[1]):
                         break  # converged: the row stops updating
@@ -334,46 +413,11 @@ def ik_rows(
                     e[i] *= s0
                     e[3 + i] *= s1
                 lam2 = lam02 + 0.5 * (sq0 * (s0 * s0) + sq1 * (s1 * s1))
-                for k in range(7):  # geometric Jacobian
-                    r0 = tcp[3, 0] - ps[k, 0]
-                    r1 = tcp[3, 1] - ps[k, 1]
-                    r2 = tcp[3, 2] - ps[k, 2]
-                    J[0, k] = zs[k, 1] * r2 - zs[k, 2] * r1
-                    J[1, k] = zs[k, 2] * r0 - zs[k, 0] * r2
-                    J[2, k] = zs[k, 0] * r1 - zs[k, 1] * r0
-                    J[3, k] = zs[k, 0]
-                    J[4, k] = zs[k, 1]
-                    J[5, k] = zs[k, 2]
+                _geometric_jacobian(tcp, zs, ps, J)
                 for j in range(7):
                     z[j] = k_null * (q_rest[r, j] - q[j])
-                _dls_step(J, e, z, lam2, max_joint, A, L, x, dq)
-                clamped = False
-                for j in range(7):
-                    q_new[j] = q[j] + dq[j]
-                    hi[j] = q_new[j] > qmax[j]
-                    lo[j] = q_new[j] < qmin[j]
-                    clamped = clamped or hi[j] or lo[j]
-                if clamped:
-                    # clamped joints go exactly to their limit, the others re-solve
-                    for j in range(7):
-                        dq_c[j] = (qmax[j] - q[j] if hi[j] else 0.0) + (
-                            qmin[j] - q[j] if lo[j] else 0.0
-                        )
-                    for i in range(6):
-                        s = 0.0
-                        for k in range(7):
-                            s += J[i, k] * dq_c[k]
-                        u[i] = e[i] - s
-                    for j in range(7):
-                        keep = 0.0 if (hi[j] or lo[j]) else 1.0
-                        for i in range(6):
-                            J[i, j] *= keep
-                        zk[j] = z[j] * keep
-                    _dls_step(J, u, zk, lam2, max_joint, A, L, x, dq)
-                    for j in range(7):
-                        q_new[j] = q[j] + (dq[j] + dq_c[j])
-                for j in range(7):
-                    q[j] = min(max(q_new[j], qmin[j]), qmax[j])
+                clamped = _clamped_step(J, e, z, lam2, max_joint, q, qmin, qmax, A, L, x, u, zk,
+                                        dq, dq_c, q_new, hi, lo)
                 if g > 0 and it == n_fixed - 1:
                     if iters_extra == 0:
                         break
@@ -385,13 +429,7 @@ def ik_rows(
         # residuals of the final solutions
         for g in range(G):
             _chain(out[r, g], dh_a, dh_d, ca, sa, c_hand, s_hand, d_tcp, zs, ps, tcp)
-            d0 = p_t[r, g, 0] - tcp[3, 0]
-            d1 = p_t[r, g, 1] - tcp[3, 1]
-            d2 = p_t[r, g, 2] - tcp[3, 2]
-            pos_err[r, g] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            _quat_matrix(q_t[r, g], R_t)
-            sn, tr = _log_parts(R_t, tcp, v)
-            rot_err[r, g] = math.atan2(sn, tr - 1.0)
+            pos_err[r, g], rot_err[r, g] = _residual(p_t[r, g], q_t[r, g], tcp, R_t, v)
 
 
 @njit(cache=True, error_model="numpy")

@@ -51,8 +51,9 @@ IK
 :func:`dereps.robots.panda.ik_trajectory` (same options, defaults, trust
 region, Sugihara damping, joint-limit clamping and warm starts) on this
 chain: for a redundant arm (``n > 6``) with the same null-space posture
-term, for ``n <= 6`` without one.  The numpy loop is the only
-implementation so far (the Panda's has a compiled twin).
+term, for ``n <= 6`` without one.  With numba installed (the ``fast``
+extra) a compiled twin of the loop runs (:mod:`dereps.robots._chain_numba`,
+as the Panda's); ``DEREPS_NUMBA=0`` runs the numpy reference.
 """
 
 from __future__ import annotations
@@ -65,8 +66,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from dereps.compiled import numba_enabled
 from dereps.errors import BackendError, ConfigError, InvalidInputError, UnknownNameError
-from dereps.robots.dls_ik import dls_ik_rows
+from dereps.robots.dls_ik import dls_ik_rows, schedule_thresholds
 from dereps.robots.joint_limits import JointLimits
 from dereps.robots.panda import IKResult, _positive
 from dereps.rotations import matrix_to_quat, quat_to_matrix
@@ -761,8 +763,12 @@ class ArmModel:
         """The loop of :meth:`ik` over rows: targets (n, G, 3|4), starts (n, nj) -> q, errors.
 
         :func:`dereps.robots.dls_ik.dls_ik_rows` (the Panda's loop; validated
-        ``options`` as there) with this chain's FK and Jacobian.
+        ``options`` as there) with this chain's FK and Jacobian; with numba
+        (:func:`dereps.compiled.numba_enabled`) its compiled twin,
+        :func:`dereps.robots._chain_numba.ik_rows`.
         """
+        if numba_enabled():
+            return self._ik_rows_compiled(pos, quat, q0, q_rest, **options)
 
         def pose(q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], Any]:
             axes, anchors, p_c, R_c = self._chain(q)
@@ -774,6 +780,33 @@ class ArmModel:
         return dls_ik_rows(pos, quat, q0, q_rest, pose=pose, jacobian=jacobian,
                            pose_rows=self._pose_rows, q_min=self.limits.q_min,
                            q_max=self.limits.q_max, **options)
+
+
+    def _ik_rows_compiled(
+        self,
+        pos: NDArray[np.float64],
+        quat: NDArray[np.float64],
+        q0: NDArray[np.float64],
+        q_rest: NDArray[np.float64],
+        **o: Any,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`_ik_rows` by the compiled loop (same arguments and results, to rounding)."""
+        from dereps.robots import _chain_numba
+
+        n, G = pos.shape[:2]
+        out = np.empty((n, G, self.n_joints))
+        pos_err = np.empty((n, G))
+        rot_err = np.empty((n, G))
+        c = np.ascontiguousarray
+        _chain_numba.ik_rows(
+            pos, quat, c(q0), c(q_rest), c(self.limits.q_min), c(self.limits.q_max),
+            c(self.joint_pos), c(self._B), c(self.joint_axis), c(self.joint_ref), c(self.ee_pos),
+            c(self._ee_R), float(o["lam02"]), int(o["iters_first"]), int(o["iters_per_step"]),
+            int(o["iters_extra"]), float(o["k_null"]), float(o["max_task"]),
+            float(o["max_joint"]), *schedule_thresholds(o["tol_pos"], o["tol_rot"]),
+            bool(o["extrapolate"]), out, pos_err, rot_err,
+        )
+        return out, pos_err, rot_err
 
 
 # --------------------------------------------------------------------------- model loading

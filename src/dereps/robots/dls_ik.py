@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from dereps.rotations import matrix_to_quat, quat_conjugate, quat_log, quat_multiply, quat_to_matrix
 
-__all__ = ["dls_ik_rows"]
+__all__ = ["dls_ik_rows", "schedule_thresholds"]
 
 #: Rows per chunk of the residuals' angle computation.
 _CHUNK = 2048
@@ -125,6 +125,19 @@ def _dls_step(
     return dq
 
 
+def schedule_thresholds(tol_pos: float, tol_rot: float
+                        ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Squared (position m^2, rotation rad^2) thresholds of the iteration schedule, (2,) each.
+
+    ``conv2``: step 0 stops a row converged far below the tolerances (1e-3
+    tol); ``conv2_extra``: the extra iterations of a hard row stop within 0.1
+    tol; ``far2``: a row farther than 3 tol from its target is hard.
+    """
+    return (np.array([(1e-3 * tol_pos) ** 2, (1e-3 * tol_rot) ** 2]),
+            np.array([(0.1 * tol_pos) ** 2, (0.1 * tol_rot) ** 2]),
+            np.array([(3.0 * tol_pos) ** 2, (3.0 * tol_rot) ** 2]))
+
+
 def dls_ik_rows(
     pos: NDArray[np.float64],
     quat: NDArray[np.float64],
@@ -198,9 +211,7 @@ def dls_ik_rows(
     e = np.empty((n, 2, 3))  # task error: [position m; rotation vector rad]
     # step 0: a row stops updating once converged far below the tolerances;
     # extra iterations (g >= 1): only "hard" rows move, until within 0.1 tol
-    conv2 = np.array([(1e-3 * tol_pos) ** 2, (1e-3 * tol_rot) ** 2])
-    conv2_extra = np.array([(0.1 * tol_pos) ** 2, (0.1 * tol_rot) ** 2])
-    far2 = np.array([(3.0 * tol_pos) ** 2, (3.0 * tol_rot) ** 2])
+    conv2, conv2_extra, far2 = schedule_thresholds(tol_pos, tol_rot)
     for g in range(G):
         if g >= 2 and extrapolate:
             q = np.minimum(np.maximum(2.0 * out[g - 1] - out[g - 2], qmin), qmax)

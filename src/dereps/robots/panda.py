@@ -58,6 +58,7 @@ from dereps.robots.dls_ik import (  # noqa: F401 - the IK helpers, shared with d
     _rot_angle,
     _rot_error,
     dls_ik_rows,
+    schedule_thresholds,
 )
 from dereps.rotations import (
     matrix_to_quat,
@@ -386,10 +387,7 @@ def _fast_ik() -> _IKLoop | None:
             float(_C_HAND), float(_S_HAND), float(_D_TCP),
             float(lam02), int(iters_first), int(iters_per_step), int(iters_extra),
             float(k_null), float(max_task), float(max_joint),
-            np.array([(1e-3 * tol_pos) ** 2, (1e-3 * tol_rot) ** 2]),
-            np.array([(0.1 * tol_pos) ** 2, (0.1 * tol_rot) ** 2]),
-            np.array([(3.0 * tol_pos) ** 2, (3.0 * tol_rot) ** 2]),
-            bool(extrapolate), out, pos_err, rot_err,
+            *schedule_thresholds(tol_pos, tol_rot), bool(extrapolate), out, pos_err, rot_err,
         )
         return out, pos_err, rot_err
 
