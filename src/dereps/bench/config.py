@@ -183,13 +183,19 @@ class BenchConfig:
     def method_config(self, method: str) -> LearnConfig:
         """The :class:`~dereps.learn.LearnConfig` of ``method``'s run with the first seed.
 
-        ``dapg`` takes its ``max_updates`` and ``rollouts`` (episodes per
-        update) from the REPS run's.
+        ``dapg`` takes its ``max_updates`` from the REPS run's and its
+        ``rollouts`` (episodes per update) from ``--rollouts``, else hand_dapg's
+        batch size (:data:`~dereps.baselines.dapg.run.EPISODES_PER_UPDATE`).
         """
         overrides = dict(self.options) if method != "dapg" else {}
+        rollouts = self.rollouts
+        if method == "dapg" and rollouts is None:
+            from dereps.baselines.dapg.run import EPISODES_PER_UPDATE
+
+            rollouts = EPISODES_PER_UPDATE
         return LearnConfig.for_task(
             self.task, method="reps" if method == "dapg" else method, backend=self.backend,
-            seed=self.seed_start, max_updates=self.max_updates, rollouts=self.rollouts,
+            seed=self.seed_start, max_updates=self.max_updates, rollouts=rollouts,
             kl_bound=self.kl_bound, **overrides)
 
     def recorded_options(self) -> dict[str, Any]:

@@ -89,7 +89,7 @@ def _jsonable(x: Any) -> Any:
 def _run_dapg(common: dict[str, Any]) -> dict[str, Any]:
     """DAPG (:mod:`dereps.baselines.dapg`, released-code defaults) on the step-based task.
 
-    ``rollouts`` episodes per update (K, as REPS) and at most ``max_updates``
+    ``rollouts`` episodes per update (hand_dapg's 200 unless given) and at most ``max_updates``
     updates, stopping at the first mean-action episode that meets the
     thresholds (as the REPS runs of the benchmark do).  ``kl_bound`` does not
     apply (DAPG's step is its normalised NPG step size).

@@ -60,21 +60,27 @@ def test_demo_state_actions_replay_the_demonstrations() -> None:
 
 
 def test_behaviour_cloning_reduces_the_demo_action_loss() -> None:
-    ag = make_agent(1)
+    ag = make_agent(1, bc_epochs=5)
     before, after = ag.behavior_clone()  # 5 epochs of 4 minibatches on 144 pairs
     assert after < 0.9 * before  # measured 0.75
     assert after == pytest.approx(ag.bc_loss(), rel=1e-12)
     longer = make_agent(1, bc_epochs=60)
     b60, a60 = longer.behavior_clone()
     assert b60 == before and a60 < 0.3 * before  # measured 0.2
-    # the std is set from the demonstration actions (clamped at min_log_std)
+    # log_std_init="all" (the released code): the std of all demonstration actions,
+    # clamped at min_log_std
+    ag = make_agent(1, bc_epochs=5, log_std_init="all", min_log_std=-3.0)
+    ag.behavior_clone()
     sd = np.maximum(ag.demo_act.std(axis=0), ag.config.act_scale_floor)
     np.testing.assert_allclose(ag.policy.log_std, np.clip(np.log(sd), -3.0, 1.0), rtol=1e-9)
 
 
 @pytest.mark.parametrize("demo_weight", ["constant", "max_advantage"])
 def test_normalised_npg_step_has_its_kl_size(demo_weight: str) -> None:
-    ag = make_agent(2, demo_weight=demo_weight)
+    # the released code's std (all demonstration actions, clamp -3): with the
+    # demonstrations' per-step spread the Fisher matrix is too ill-conditioned for
+    # 10 CG iterations to converge, and this property is about converged CG
+    ag = make_agent(2, demo_weight=demo_weight, log_std_init="all", min_log_std=-3.0)
     ag.behavior_clone()
     obs, act, ev, _ = ag.run_episodes(12)
     d = ag.update(obs, act, ev.rewards)

@@ -15,13 +15,16 @@ from numpy.typing import ArrayLike, NDArray
 from dereps.baselines.dapg.config import DAPGConfig
 from dereps.baselines.dapg.mlp import Adam
 from dereps.baselines.dapg.policy import GaussianMLPPolicy
+from dereps.baselines.dapg.reward import shaped_rewards, terminal_rewards
 from dereps.baselines.dapg.value import LinearBaseline, MLPBaseline
 from dereps.errors import ConfigError, InvalidInputError
+from dereps.promp import GaussianBasis
+from dereps.rotations import quat_align, quat_normalize
 from dereps.sim.stepper import TaskStepper, demo_poses_on_grid, pose_increments
 from dereps.tasks.reward import Evaluation, evaluate
 from dereps.tasks.spec import TaskSpec
 
-__all__ = ["DAPG", "cg_solve", "gae", "demo_state_actions"]
+__all__ = ["DAPG", "cg_solve", "gae", "demo_state_actions", "per_step_action_std"]
 
 
 def cg_solve(
@@ -114,6 +117,33 @@ def demo_state_actions(
     return obs, inc.reshape(M, T, -1), stepper.rollout()
 
 
+def per_step_action_std(act: ArrayLike) -> NDArray[np.float64]:
+    """The demonstrations' spread around their per-step mean action, pooled over the steps.
+
+    Parameters
+    ----------
+    act : array_like, shape (M, T, n_act)
+        The actions of ``M >= 2`` demonstrations on the same grid of ``T``
+        control steps (any units; the result has the same).
+
+    Returns
+    -------
+    ndarray, shape (n_act,)
+        ``sqrt(mean_t var_m(act[m, t]))``: the root of the variance across
+        the demonstrations at each step (``ddof = 0``, as ``numpy.std``),
+        averaged over the steps.  This is how much the demonstrations
+        themselves vary at one instant of the skill; the spread of all
+        actions over time (``act.reshape(-1, n_act).std(0)``) adds the
+        variation of the mean action along the skill, which is no
+        uncertainty about what to do.
+    """
+    a = np.asarray(act, dtype=float)
+    if a.ndim != 3 or a.shape[0] < 2 or a.shape[1] < 1:
+        raise InvalidInputError(
+            f"act must have shape (M, T, n_act) with M >= 2 demonstrations, got {a.shape}")
+    return np.sqrt(np.mean(np.var(a, axis=0), axis=0))
+
+
 def _rng_to_array(rng: np.random.Generator) -> NDArray[np.uint64]:
     st = rng.bit_generator.state
     if st["bit_generator"] != "PCG64":
@@ -155,6 +185,12 @@ class DAPG:
     baseline : MLPBaseline or LinearBaseline
     demo_obs, demo_act : ndarray, shape (M T, obs_dim), (M T, 6 A)
         Demonstration state-action pairs (actions in normalised units).
+    demo_rollout : Rollout
+        The demonstrations replayed in the stepper, each from its own first pose.
+    start_pos, start_quat : ndarray, shape (A, 3), (A, 4)
+        Where :meth:`run_episodes` starts by default (``config.start``): the
+        demonstrations' mean first pose (positions averaged, quaternions
+        sign-aligned, averaged and normalised) or the rig's initial TCP pose.
     iteration : int
         Completed policy updates ``k``.
     """
@@ -191,9 +227,22 @@ class DAPG:
         obs, act, self.demo_rollout = demo_state_actions(self.stepper, demos)
         self.demo_obs = obs.reshape(-1, obs.shape[-1])
         self.demo_act = act.reshape(-1, act.shape[-1]) / self.scale
-        d = self.stepper.layout.size
+        self._demo_act_steps = act / self.scale  # (M, T, 6A)
         c = self.config
-        self.policy = GaussianMLPPolicy(d, self.scale.size, c.hidden, rng=rng,
+        if c.start == "demos":
+            p0 = np.asarray(self.demo_rollout.info["command_pos"][:, 0], dtype=float)
+            q0 = np.asarray(self.demo_rollout.info["command_quat"][:, 0], dtype=float)
+            q0 = quat_align(q0, np.broadcast_to(q0[:1], q0.shape))
+            self.start_pos = p0.mean(axis=0)
+            self.start_quat = quat_normalize(q0.mean(axis=0))
+        else:
+            self.start_pos, self.start_quat = (np.asarray(x, dtype=float).copy()
+                                               for x in self.stepper.rig.initial_tcp())
+        d = self.stepper.layout.size
+        self._phase = self.stepper.layout.slices()["phase"].start
+        self._basis = GaussianBasis(c.phase_basis) if c.phase_basis > 0 else None
+        self.demo_x = self.policy_input(self.demo_obs)
+        self.policy = GaussianMLPPolicy(self.demo_x.shape[1], self.scale.size, c.hidden, rng=rng,
                                         min_log_std=c.min_log_std, max_log_std=c.max_log_std)
         self.baseline: MLPBaseline | LinearBaseline = (
             MLPBaseline(d, c, rng) if c.baseline == "mlp" else LinearBaseline(d)
@@ -202,13 +251,38 @@ class DAPG:
 
     # ------------------------------------------------------------------ BC
 
+    def policy_input(self, obs: ArrayLike) -> NDArray[np.float64]:
+        """The policy's input of observations (B, obs_dim), by ``config.policy_input``.
+
+        ``"phase"``: ``[z, phi(z)]`` (B, 1 + n_phi), the phase ``z`` (the
+        observation's ``phase`` entry) and its ``config.phase_basis``
+        Gaussian basis functions (:class:`dereps.promp.GaussianBasis`, the
+        ProMP's basis; none when ``phase_basis = 0``).  ``"state"``: ``[obs,
+        phi(z)]`` (B, obs_dim + n_phi), the whole observation as mjrl's
+        policy sees it, plus the basis.
+        """
+        o = np.asarray(obs, dtype=float)
+        if o.ndim != 2 or o.shape[1] != self.stepper.layout.size:
+            raise InvalidInputError(
+                f"obs must have shape (B, {self.stepper.layout.size}), got {o.shape}")
+        z = o[:, self._phase]
+        base = o[:, self._phase : self._phase + 1] if self.config.policy_input == "phase" else o
+        if self._basis is None:
+            return base.copy()
+        return np.concatenate([base, self._basis(z)[0]], axis=1)
+
     def bc_loss(self) -> float:
         """MSE of the mean action on the demonstration pairs (normalised units)."""
-        mu = self.policy.mean_action(self.demo_obs)
+        mu = self.policy.mean_action(self.demo_x)
         return float(np.mean((mu - self.demo_act) ** 2))
 
     def behavior_clone(self) -> tuple[float, float]:
         """Set the transformations and the std from the demonstrations, then BC (MSE, Adam).
+
+        The log-std is set by ``config.log_std_init``: the log of
+        :func:`per_step_action_std` of the demonstrations (``"per_step"``; the
+        log of ``out_scale``, as the released code, with one demonstration)
+        or of ``out_scale`` (``"all"``), then clamped.
 
         Returns
         -------
@@ -216,13 +290,17 @@ class DAPG:
             :meth:`bc_loss` after setting the transformations and after training.
         """
         c = self.config
-        X, Y = self.demo_obs, self.demo_act
+        X, Y = self.demo_x, self.demo_act
         self.policy.set_transformations(
             X.mean(axis=0), np.maximum(X.std(axis=0), c.obs_scale_floor),
             Y.mean(axis=0), np.maximum(Y.std(axis=0), c.act_scale_floor),
         )
         theta = self.policy.get_flat()
-        theta[self.policy.net.n_params :] = np.log(self.policy.out_scale + 1e-12)
+        if c.log_std_init == "per_step" and self._demo_act_steps.shape[0] >= 2:
+            spread = np.maximum(per_step_action_std(self._demo_act_steps), c.act_scale_floor)
+        else:
+            spread = self.policy.out_scale
+        theta[self.policy.net.n_params :] = np.log(spread + 1e-12)
         self.policy.set_flat(theta)  # set_variance_with_data (clamped)
         before = self.bc_loss()
         net = self.policy.net
@@ -241,9 +319,23 @@ class DAPG:
     # ------------------------------------------------------------------ sampling
 
     def run_episodes(
-        self, n: int, deterministic: bool = False
+        self,
+        n: int,
+        deterministic: bool = False,
+        *,
+        start_pos: ArrayLike | None = None,
+        start_quat: ArrayLike | None = None,
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], Evaluation, Any]:
         """``n`` episodes of the policy (mean actions if ``deterministic``).
+
+        Parameters
+        ----------
+        n : int
+        deterministic : bool
+        start_pos, start_quat : array_like, shape (n|1, A, 3), (n|1, A, 4), optional
+            Initial commanded TCP poses (m; w, x, y, z); default
+            :attr:`start_pos`, :attr:`start_quat`.  E.g. the demonstrations'
+            own first poses, to compare the policy with their replay.
 
         Returns
         -------
@@ -259,20 +351,29 @@ class DAPG:
         T, A = st.horizon, st.n_arms
         obs = np.empty((n, T, st.layout.size))
         act = np.empty((n, T, self.scale.size))
-        o = st.reset(n)
+        o = st.reset(n, self.start_pos if start_pos is None else start_pos,
+                     self.start_quat if start_quat is None else start_quat)
         for g in range(T):
             obs[:, g] = o
-            a = (self.policy.mean_action(o) if deterministic
-                 else self.policy.sample(o, self.rng))
+            x = self.policy_input(o)
+            a = (self.policy.mean_action(x) if deterministic
+                 else self.policy.sample(x, self.rng))
             act[:, g] = a
             o, _ = st.step((a * self.scale).reshape(n, A, 6))
         ro = st.rollout()
         return obs, act, evaluate(self.task, ro), ro
 
+    def step_rewards(self, rollout: Any, evaluation: Evaluation) -> NDArray[np.float64]:
+        """Per-step rewards (N, T) of episodes by ``config.reward`` (:mod:`dereps.baselines.dapg.reward`)."""
+        if self.config.reward == "shaped":
+            return shaped_rewards(self.task, rollout, evaluation.rewards, self.config.dense_weight)
+        return terminal_rewards(evaluation.rewards, self.stepper.horizon)
+
     # ------------------------------------------------------------------ update
 
     def update(
-        self, obs: NDArray[np.float64], act: NDArray[np.float64], final_rewards: ArrayLike
+        self, obs: NDArray[np.float64], act: NDArray[np.float64], final_rewards: ArrayLike,
+        step_rewards: ArrayLike | None = None,
     ) -> dict[str, float]:
         """One DAPG update from a batch of episodes (``DAPG.train_step`` of mjrl).
 
@@ -280,7 +381,11 @@ class DAPG:
         ----------
         obs, act : ndarray, shape (N, T, obs_dim), (N, T, 6 A)
         final_rewards : array_like, shape (N,)
-            Task reward of each episode (the reward of its last step).
+            Task reward of each episode (the ``sample_return_*`` entries).
+        step_rewards : array_like, shape (N, T), optional
+            The reward of every step (:meth:`step_rewards`) that the
+            advantages use; default: ``final_rewards`` at the last step, 0
+            before (the terminal-only reward).
 
         Returns
         -------
@@ -290,7 +395,9 @@ class DAPG:
             ``demo_weight`` (``lam_0 lam_1^k``, times the largest advantage
             in ``max_advantage`` mode), ``log_std_mean``, ``vf_error_before``,
             ``vf_error_after``, ``sample_return_mean``, ``sample_return_max``,
-            ``sample_return_ci95`` (``1.96 std / sqrt(N)`` of the returns).
+            ``sample_return_ci95`` (``1.96 std / sqrt(N)`` of the returns),
+            ``sample_step_return_mean`` (mean undiscounted sum of the step
+            rewards).
         """
         c = self.config
         obs = np.asarray(obs, dtype=float)
@@ -308,11 +415,15 @@ class DAPG:
         R = np.asarray(final_rewards, dtype=float)
         if R.shape != (N,) or not np.all(np.isfinite(R)):
             raise InvalidInputError(f"final_rewards must be finite with shape ({N},)")
-        rewards = np.zeros((N, T))
-        rewards[:, -1] = R
+        if step_rewards is None:
+            rewards = terminal_rewards(R, T)
+        else:
+            rewards = np.asarray(step_rewards, dtype=float)
+            if rewards.shape != (N, T) or not np.all(np.isfinite(rewards)):
+                raise InvalidInputError(f"step_rewards must be finite with shape ({N}, {T})")
         values = self.baseline.predict(obs)
         adv, ret = gae(rewards, values, c.gamma, c.gae_lambda)
-        O = obs.reshape(N * T, d)
+        O = self.policy_input(obs.reshape(N * T, d))
         Aa = act.reshape(N * T, -1)
         a = adv.reshape(-1)
         a = (a - a.mean()) / (a.std() + 1e-6)  # whitening (process_paths)
@@ -325,7 +436,7 @@ class DAPG:
             w_roll = 1e-2 * a_roll
             w_demo = np.full(self.demo_obs.shape[0], 1e-2 * demo_w)
             grad = (self.policy.grad_log_likelihood(O, Aa, w_roll)
-                    + self.policy.grad_log_likelihood(self.demo_obs, self.demo_act, w_demo))
+                    + self.policy.grad_log_likelihood(self.demo_x, self.demo_act, w_demo))
         else:
             grad = self.policy.grad_log_likelihood(O, Aa, a)
         grad /= N * T  # sample_coef * mean over all pairs = sum / n_rollout
@@ -336,10 +447,14 @@ class DAPG:
             return self.policy.fisher_vector_product(cache, v) + c.cg_damping * v
 
         x = cg_solve(fvp, grad, x0=grad.copy(), iters=c.cg_iters)
-        alpha = float(np.sqrt(abs(c.step_size / (float(grad @ x) + 1e-20))))
+        xFx = float(x @ self.policy.fisher_vector_product(cache, x))
+        # mjrl: alpha^2 g.x = delta; "fisher": alpha^2 x.F x = delta (TRPO's), which keeps
+        # the quadratic KL model at delta / 2 when CG has not converged
+        denom = float(grad @ x) if c.step_normalisation == "gx" else xFx
+        alpha = float(np.sqrt(abs(c.step_size / (denom + 1e-20))))
         # the quadratic model of the step's mean KL, 0.5 alpha^2 x.F x (= step_size / 2
         # when CG has converged and the damping is negligible)
-        kl_model = 0.5 * alpha**2 * float(x @ self.policy.fisher_vector_product(cache, x))
+        kl_model = 0.5 * alpha**2 * xFx
         ll_old = old.log_likelihood(O, Aa)
         surr_before = float(np.mean(a))  # likelihood ratio 1
         self.policy.set_flat(self.policy.get_flat() + alpha * x)
@@ -354,6 +469,7 @@ class DAPG:
             "vf_error_before": vf_before, "vf_error_after": vf_after,
             "sample_return_mean": float(R.mean()), "sample_return_max": float(R.max()),
             "sample_return_ci95": float(1.96 * R.std(ddof=1) / np.sqrt(R.size)),
+            "sample_step_return_mean": float(rewards.sum(axis=1).mean()),
         }
 
     # ------------------------------------------------------------------ state

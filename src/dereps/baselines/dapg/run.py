@@ -17,10 +17,13 @@ from dereps.errors import ConfigError, InvalidInputError
 from dereps.layout import poses_to_dofs
 from dereps.promp import GaussianBasis, ProMP
 from dereps.skill import Skill, shape_metrics, synthesize_demos
-from dereps.tasks.reward import metric_names
+from dereps.tasks.reward import evaluate, metric_names
 from dereps.tasks.spec import TaskSpec, load_task
 
-__all__ = ["DAPGResult", "run_dapg"]
+__all__ = ["DAPGResult", "run_dapg", "EPISODES_PER_UPDATE"]
+
+#: Episodes per DAPG update by default: hand_dapg's batch size (``dapg.txt``: 200 trajectories).
+EPISODES_PER_UPDATE = 200
 
 
 @dataclass(frozen=True)
@@ -72,6 +75,11 @@ class DAPGResult:
         :meth:`DAPG.update`'s record of every update.
     bc_loss : tuple of float
         BC loss before and after cloning (NaN when resumed).
+    replay_metrics : dict
+        What the start is measured against: the task metrics of the
+        demonstrations replayed in the stepper (``DAPG.demo_rollout``, each
+        from its own first pose), their median over the demonstrations (SI
+        units), and ``success_rate``, the fraction that meets the thresholds.
     time_per_update_s : float
         Mean wall time of an update: sampling, update, value fit and the
         mean-action test episode.
@@ -103,6 +111,7 @@ class DAPGResult:
     shape: dict[str, float] = field(default_factory=dict)
     diagnostics: tuple[dict[str, float], ...] = field(default=(), repr=False)
     bc_loss: tuple[float, float] = (float("nan"), float("nan"))
+    replay_metrics: dict[str, float] = field(default_factory=dict)
     time_per_update_s: float = float("nan")
     wall_s: float = 0.0
     state: dict[str, NDArray[Any]] = field(default_factory=dict, repr=False, compare=False)
@@ -134,7 +143,7 @@ class DAPGResult:
             with :data:`~dereps.history.DAPG_COLUMNS`: one row per policy
             ``k``; the sample columns of row 0 are NaN), ``trajectory``,
             ``initial_trajectory`` (the demonstrations' ProMP mean, as for the
-            REPS methods), ``bc_trajectory``, ``bc_loss``,
+            REPS methods), ``bc_trajectory``, ``bc_loss``, ``replay_metrics``,
             ``time_per_update_s``, ``n_episodes`` and ``config``.  Arrays are
             numpy; ``json.dumps(..., default=...)`` of the benchmark converts them.
 
@@ -179,6 +188,7 @@ class DAPGResult:
             "history": {"header": header, "rows": rows},
             "trajectory": self.trajectory, "initial_trajectory": self.lfd_trajectory,
             "bc_trajectory": self.initial_trajectory, "bc_loss": list(self.bc_loss),
+            "replay_metrics": dict(self.replay_metrics),
             "time_per_update_s": float(self.time_per_update_s), "n_episodes": K,
             "config": asdict(self.config),
         }
@@ -208,7 +218,7 @@ def run_dapg(
     *,
     seed: int,
     n_updates: int,
-    n_episodes: int = 100,
+    n_episodes: int = EPISODES_PER_UPDATE,
     demos: Sequence[Any] | None = None,
     callback: Callable[[int, dict[str, Any], DAPG], None] | None = None,
     config: DAPGConfig | None = None,
@@ -229,7 +239,7 @@ def run_dapg(
     n_updates : int
         Policy updates to perform (>= 0).
     n_episodes : int
-        Episodes per update (K = 100 as REPS), >= 2.
+        Episodes per update (``rl_num_traj`` = 200 of hand_dapg's ``dapg.txt``), >= 2.
     demos : sequence of Demonstration, optional
         Default: the task's synthetic demonstrator.
     callback : callable, optional
@@ -301,11 +311,14 @@ def run_dapg(
         if stop_at_threshold and first_success is not None:
             break
         t0 = _time.perf_counter()
-        obs, act, ev, _ = agent.run_episodes(n_episodes)
-        diags.append(agent.update(obs, act, ev.rewards))
+        obs, act, ev, ro_k = agent.run_episodes(n_episodes)
+        diags.append(agent.update(obs, act, ev.rewards, agent.step_rewards(ro_k, ev)))
         ro = test(k, diags[-1])
         t_updates.append(_time.perf_counter() - t0)
 
+    replay = evaluate(spec, agent.demo_rollout)
+    replay_metrics = {k: float(np.median(v)) for k, v in replay.metrics.items()}
+    replay_metrics["success_rate"] = float(np.mean(replay.success))
     lfd, shape = _shape_of_command(spec, demos, n_basis, ro.info["command_pos"][0],
                                    ro.info["command_quat"][0])
     return DAPGResult(
@@ -319,6 +332,7 @@ def run_dapg(
         final_reward=mean_r[-1], trajectory=ro.info["command_pos"][0].copy(),
         ee_trajectory=ro.ee_pos[0].copy(), initial_trajectory=ro0.info["command_pos"][0].copy(),
         lfd_trajectory=lfd, shape=shape, diagnostics=tuple(diags), bc_loss=bc,
+        replay_metrics=replay_metrics,
         time_per_update_s=float(np.mean(t_updates)) if t_updates else float("nan"),
         wall_s=_time.perf_counter() - t_start, state=agent.get_state(), first_update=first,
         config=agent.config,
