@@ -209,3 +209,57 @@ def test_a_space_rig_with_an_arm_from_its_model_floats_and_predicts_its_reaction
         assert np.linalg.norm(pos[0, -1] - ro.base_pos[0, -1]) < 0.2 * moved
     finally:
         be.close()
+
+
+def _three_joint_arm(tmp_path, *, last_body: str = 'name="l3" ', flange: str = "flange",
+                     actuators: str | None = None) -> ArmModel:
+    """A 3-joint arm file (the shapes of a real one: base, links, a flange body, motors)."""
+    acts = actuators if actuators is not None else (
+        '<motor joint="j1" ctrlrange="-50 50"/>'
+        '<general joint="j2" forcerange="-40 40" biastype="affine" gainprm="100" biasprm="0 -100 0"/>'
+        '<motor joint="j3" ctrlrange="-20 20" gear="2"/>')
+    xml = tmp_path / "arm3.xml"
+    xml.write_text(f"""<mujoco model="arm3"><compiler angle="radian"/><worldbody>
+      <body name="base"><geom type="cylinder" size="0.05 0.05"/>
+        <body name="l1" pos="0 0 0.1"><joint name="j1" axis="0 0 1" range="-3 3"/>
+          <geom type="capsule" fromto="0 0 0 0 0 0.3" size="0.04"/>
+          <body name="l2" pos="0 0 0.3"><joint name="j2" axis="0 1 0" range="-2 2"/>
+            <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.04"/>
+            <body {last_body}pos="0.3 0 0"><joint name="j3" axis="0 1 0" range="-2 2"/>
+              <geom type="capsule" fromto="0 0 0 0.2 0 0" size="0.03"/>
+              <body name="{flange}" pos="0.2 0 0" quat="0.7071068 0 0.7071068 0"/>
+            </body></body></body></body></worldbody>
+      <actuator>{acts}</actuator></mujoco>""")
+    return ArmModel.from_mjcf(xml, ee_body=flange, base_body="base", qd_max=2.0, qdd_max=5.0,
+                              qddd_max=2500.0, tcp_offset=([0.0, 0.0, 0.12], [1.0, 0.0, 0.0, 0.0]))
+
+
+@pytest.mark.parametrize("case", ["named", "unnamed last body", "flange named hand"])
+def test_a_users_arm_file_is_built_where_its_fk_says(tmp_path, case: str) -> None:
+    """Unnamed bodies and element names the hand uses (``hand``) do not move the TCP."""
+    arm = _three_joint_arm(tmp_path, last_body="" if case == "unnamed last body" else 'name="l3" ',
+                           flange="hand" if case == "flange named hand" else "flange")
+    rig = Rig((ArmMount("arm0", [0.0, 0.35, 0.0], [1, 0, 0, 0], q_init=Q_START),
+               ArmMount("arm1", [0.1, -0.3, 0.05], [0.9238795325, 0.0, 0.0, 0.3826834324],
+                        q_init=[0.1, 0.2, 0.3], model=arm)))
+    m, layout = build_model(rig, Scene(), visual=False)
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        q = rng.uniform(-1.5, 1.5, 3)
+        d.qpos[layout.arm_qpos[1, :3]] = q
+        mujoco.mj_kinematics(m, d)
+        p, R = _site_pose(m, d, "arm1/tcp")
+        p_ref, q_ref = rig.arm_fk(1, q)
+        np.testing.assert_allclose(p, p_ref, atol=FK_TOL)
+        np.testing.assert_allclose(R, quat_to_matrix(q_ref), atol=FK_TOL)
+
+
+def test_torque_limits_are_read_as_mujoco_resolves_them(tmp_path) -> None:
+    """MJCF's default ``ctrllimited="auto"``: a motor's ctrlrange times gain and gear; a forcerange."""
+    from dereps.sim.mujoco.model_arm import model_torque_limits
+
+    np.testing.assert_allclose(model_torque_limits(_three_joint_arm(tmp_path)), [50.0, 40.0, 40.0])
+    with pytest.raises(ConfigError, match=r"no torque limit for j3"):
+        model_torque_limits(_three_joint_arm(tmp_path, actuators=(
+            '<motor joint="j1" ctrlrange="-50 50"/><motor joint="j2" ctrlrange="-5 5"/>')))

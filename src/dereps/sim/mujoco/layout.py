@@ -74,7 +74,7 @@ class SceneLayout:
         The rig's joint angles minus the model's ``qpos``, rad:
         ``qpos = q - joint_offset`` (a Panda's
         :data:`~dereps.sim.mujoco.franka.ASSET_JOINT_OFFSET`, 0 for an arm
-        from its model file and in the padding).
+        from its model file and in the padding; default: a Panda's for every arm).
     """
 
     n_arms: int
@@ -111,10 +111,15 @@ class SceneLayout:
     joint_offset: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 7)))
 
     def __post_init__(self) -> None:
-        if not self.n_joints:
+        pandas = not self.n_joints  # the defaults describe a rig of Pandas
+        if pandas:
             object.__setattr__(self, "n_joints", (int(self.arm_qpos.shape[1]),) * self.n_arms)
         if self.joint_offset.shape != self.arm_qpos.shape:
-            object.__setattr__(self, "joint_offset", np.zeros(self.arm_qpos.shape))
+            if not (pandas and self.arm_qpos.shape[1:] == (N_ARM_JOINTS,)):
+                raise BackendError(f"SceneLayout: joint_offset must have shape {self.arm_qpos.shape} "
+                                   "(the rig's angles minus qpos), or leave n_joints and "
+                                   "joint_offset at their defaults for a rig of Pandas")
+            object.__setattr__(self, "joint_offset", np.tile(ASSET_JOINT_OFFSET, (self.n_arms, 1)))
 
     @property
     def max_joints(self) -> int:

@@ -70,6 +70,15 @@ def _load_spec(model: ArmModel) -> mujoco.MjSpec:
             f"the model of arm {model.name!r} gives angles in degrees (MJCF's default); "
             "the scene attaches models in radians: add <compiler angle=\"radian\"/> and "
             "write its angles in radians")
+    # every body gets a name: the scene finds bodies by name (an unnamed one would match
+    # the wrong body or none); the ArmModel names the chain's joints, so they are named
+    for i, body in enumerate(spec.bodies):
+        if not body.name:
+            body.name = f"_body{i}"
+    if model.base_body == "":
+        raise ConfigError(
+            f"the base body of arm {model.name!r} has no name in its model file: name it "
+            "(the MuJoCo scene mounts the arm by its base body)")
     return spec
 
 
@@ -103,8 +112,10 @@ def _flange(m: mujoco.MjModel, d: mujoco.MjData, model: ArmModel, p_last: NDArra
 def model_torque_limits(model: ArmModel, spec: mujoco.MjSpec | None = None) -> NDArray[np.float64]:
     """The torque limit of each joint of the arm's model file, N m, shape (n,).
 
-    From a ``motor`` (gear 1) on the joint, its ``ctrlrange`` (or
-    ``forcerange``), else the joint's ``actuatorfrcrange``.
+    From an actuator on the joint: its ``forcerange`` times its gear, or for
+    a motor its ``ctrlrange`` times gain and gear; else the joint's
+    ``actuatorfrcrange``.  Limits MJCF leaves on ``auto`` count (MuJoCo's
+    compiler resolves them).
 
     Raises
     ------
@@ -112,21 +123,26 @@ def model_torque_limits(model: ArmModel, spec: mujoco.MjSpec | None = None) -> N
         A joint without a torque limit in the model (the message names it).
     """
     spec = _load_spec(model) if spec is None else spec
+    m = spec.compile()  # MuJoCo resolves ctrllimited/forcelimited="auto" here
     tau = np.full(model.n_joints, np.nan)
     index = {j: i for i, j in enumerate(model.joint_names)}
-    for act in spec.actuators:
-        i = index.get(act.target)
-        if i is None or act.trntype != mujoco.mjtTrn.mjTRN_JOINT:
+    for a in range(m.actuator_trntype.shape[0]):
+        if m.actuator_trntype[a] != mujoco.mjtTrn.mjTRN_JOINT:
             continue
-        gear = float(act.gear[0])
-        if act.forcelimited == mujoco.mjtLimited.mjLIMITED_TRUE:
-            tau[i] = float(np.max(np.abs(act.forcerange)))
-        elif act.ctrllimited == mujoco.mjtLimited.mjLIMITED_TRUE and act.biastype == 0 and gear > 0:
-            tau[i] = gear * float(np.max(np.abs(act.ctrlrange)))
+        i = index.get(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, int(m.actuator_trnid[a, 0])))
+        if i is None:
+            continue
+        gear = abs(float(m.actuator_gear[a, 0]))
+        if m.actuator_forcelimited[a]:
+            tau[i] = gear * float(np.max(np.abs(m.actuator_forcerange[a])))
+        elif (m.actuator_ctrllimited[a] and m.actuator_biastype[a] == 0
+              and m.actuator_gaintype[a] == 0 and m.actuator_ctrlnum[a] == 1):
+            c = int(m.actuator_ctrladr[a])  # a motor: force = gain * ctrl
+            tau[i] = gear * abs(float(m.actuator_gainprm[a, 0])) * float(np.max(np.abs(m.actuator_ctrlrange[c])))
     for name, i in index.items():
-        j = spec.joint(name)
-        if np.isnan(tau[i]) and j is not None and np.any(np.asarray(j.actfrcrange) != 0):
-            tau[i] = float(np.max(np.abs(j.actfrcrange)))
+        j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+        if np.isnan(tau[i]) and j >= 0 and m.jnt_actfrclimited[j]:
+            tau[i] = float(np.max(np.abs(m.jnt_actfrcrange[j])))
     missing = [n for n, i in index.items() if not (np.isfinite(tau[i]) and tau[i] > 0)]
     if missing:
         raise ConfigError(
@@ -149,6 +165,23 @@ def model_arm_base(model: ArmModel) -> tuple[NDArray[np.float64], NDArray[np.flo
         return np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
     p, R = _body_pose(m, d, model.base_body)
     return -R.T @ p, matrix_to_quat(R.T)
+
+
+#: Element names of the Franka Hand and the spacer that model_arm_spec adds to an arm.
+_HAND_NAMES = frozenset({"hand", "hand_link7", "left_finger", "right_finger", "finger_left",
+                         "finger_right", "tcp", "left_finger_pad", "right_finger_pad",
+                         "tool_spacer"})
+
+
+def _free_hand_names(spec: mujoco.MjSpec, last: str) -> str:
+    """Rename the file's elements whose names the hand uses (``hand`` -> ``hand_arm``); ``last``'s new name."""
+    for group in (spec.bodies, spec.sites, spec.geoms):
+        for el in group:
+            if el.name in _HAND_NAMES:
+                if el.name == last:
+                    last = el.name + "_arm"
+                el.name = el.name + "_arm"
+    return last
 
 
 def model_arm_spec(
@@ -211,6 +244,7 @@ def model_arm_spec(
             f"axis; the Franka Hand it is given puts its TCP {HAND_TCP_Z} m beyond its mount: "
             "give the arm a tcp_offset at least that far along the flange's z axis")
 
+    last = _free_hand_names(spec, last)
     for act in list(spec.actuators):
         spec.delete(act)
     for el in list(spec.sensors) + list(spec.keys):
@@ -219,8 +253,10 @@ def model_arm_spec(
         if body.name != "world":
             body.gravcomp = 1.0
     lo, hi = model.limits.q_min, model.limits.q_max
-    for i, name in enumerate(chain):
-        servo_joint(spec.joint(name), f"joint{i + 1}", lo[i], hi[i], gains.armature)
+    for i, name in enumerate(chain):  # via temporary names: a file's "joint2" may be joint 1
+        spec.joint(name).name = f"_chain{i}"
+    for i in range(len(chain)):
+        servo_joint(spec.joint(f"_chain{i}"), f"joint{i + 1}", lo[i], hi[i], gains.armature)
     qd_max = model.limits.qd_max
     for i in range(len(chain)):
         kp = tau[i] / SATURATION_ERROR

@@ -55,7 +55,7 @@ def predict_base_motion(
         FULLPHYSICS initial states (base at rest at its initial pose).
     time : array_like, shape (G,)
         Command instants, s, increasing.
-    q_asset : array_like, shape (K, G, A, 7)
+    q_asset : array_like, shape (K, G, A, J)
         Arm joint angles at ``time`` in the asset's convention, rad; linear
         in between.
     substeps : int
@@ -84,7 +84,7 @@ def predict_base_motion(
     if t.ndim != 1 or t.size < 2 or not np.all(np.diff(t) > 0):
         raise InvalidInputError(f"time must be increasing, shape (G,) with G >= 2, got {t.shape}")
     J = L.max_joints
-    if qa.shape != (states.shape[0], t.size, A, J) or not np.all(np.isfinite(qa)):
+    if qa.shape != (states.shape[0], t.size, A, J) or not np.all(np.isfinite(qa[..., L.joint_mask])):
         raise InvalidInputError(f"q_asset must be finite with shape (K, G, A, J) = "
                                 f"({states.shape[0]}, {t.size}, {A}, {J}), got {qa.shape}")
     if not (isinstance(substeps, int | np.integer) and substeps >= 1):
