@@ -270,7 +270,7 @@ class MujocoBackend:
         per_arm = 3 * J + 2
         base = np.arange(L.n_arms)[:, None] * per_arm
         self._regular_ctrl = (
-            L.all_panda_shaped
+            L.unpadded
             and self.model.nu == L.n_arms * per_arm
             and np.array_equal(L.arm_ctrl_pos, base + 3 * np.arange(J))
             and np.array_equal(L.arm_ctrl_vel, base + 3 * np.arange(J) + 1)
@@ -561,7 +561,7 @@ class MujocoBackend:
         q = np.clip(q, lo, hi)
         usage = command_usage(t, q, self.rig.command_limits)
         q_target = q
-        if not L.all_panda_shaped:
+        if not L.unpadded:
             q_target = np.where(self._mask, q, np.nan)  # the record: NaN padding
             q = np.where(self._mask, q, 0.0)  # the simulation: padding ignored
         # beyond a speed or acceleration limit the stream is rate-limited (franka::limitRate)
@@ -611,7 +611,7 @@ class MujocoBackend:
         ee_pos = rec[:, :, L.sens_tcp_pos]
         ee_quat = quat_normalize(rec[:, :, L.sens_tcp_quat])
         m = self._mask
-        if L.all_panda_shaped:
+        if L.unpadded:
             joint = rec[:, :, L.sens_joint_pos] + L.joint_offset
             joint_vel = rec[:, :, L.sens_joint_vel]
         else:

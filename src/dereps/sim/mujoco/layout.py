@@ -132,7 +132,7 @@ class SceneLayout:
         return np.arange(self.max_joints)[None, :] < np.array(self.n_joints)[:, None]
 
     @property
-    def all_panda_shaped(self) -> bool:
+    def unpadded(self) -> bool:
         """True when every arm has ``J`` joints (no padding)."""
         return all(n == self.max_joints for n in self.n_joints)
 
@@ -183,7 +183,6 @@ def index_model(
             out[i, :len(r)] = r
         return out
 
-    mask = np.arange(Jmax)[None, :] < np.array(counts)[:, None]
     jnt = [_ids(model, J, [f"arm{i}/joint{j + 1}" for j in range(counts[i])]) for i in range(A)]
     fjnt = np.array([_ids(model, J, [f"arm{i}/finger_left", f"arm{i}/finger_right"])
                      for i in range(A)])
@@ -228,8 +227,8 @@ def index_model(
         finger_qpos=model.jnt_qposadr[fjnt].astype(np.int64),
         finger_dof=model.jnt_dofadr[fjnt].astype(np.int64),
         arm_ctrl_pos=padded([ctrladr[r] for r in act]),
-        arm_ctrl_vel=np.where(mask, padded([ctrladr[r] + 1 for r in act]), -1),
-        arm_ctrl_ff=np.where(mask, padded([ctrladr[r] + 2 for r in act]), -1),
+        arm_ctrl_vel=padded([ctrladr[r] + 1 for r in act]),
+        arm_ctrl_ff=padded([ctrladr[r] + 2 for r in act]),
         finger_ctrl=ctrladr[fact].astype(np.int64),
         object_qpos=model.jnt_qposadr[obj_jnt].astype(np.int64),
         object_dof=model.jnt_dofadr[obj_jnt].astype(np.int64),
